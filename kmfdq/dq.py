@@ -1,0 +1,223 @@
+"""Dual quaternions as arrays ``(..., 8)`` = ``[real(4), dual(4)]`` (Sections 3.2–3.8).
+
+The layout is DQ Robotics' vec8 order ``(s_p, p1, p2, p3, s_q, q1, q2, q3)``. A rigid pose is the
+unit dual quaternion ``r + ε/2·t·r`` (eq. 6). All functions broadcast over leading axes, are pure
+functions of arrays and work under ``jit``, ``vmap`` and ``grad``; the screw ``log``/``exp`` are
+closed forms with Taylor branches, accurate in float32 near the identity and with finite
+gradients at the identity, at 180° and for ``q`` vs ``−q``.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from kmfdq import quat
+
+Array = jnp.ndarray
+
+__all__ = [
+    "identity", "from_rt", "rotation", "translation", "mul", "conj", "inv", "norm", "normalize",
+    "is_unit", "transform_point", "from_matrix", "to_matrix", "log", "exp", "pow", "sclerp", "rel",
+    "dist", "dist_sq", "scale", "lc", "canonical",
+]
+
+
+def _split(x: Array) -> tuple[Array, Array]:
+    return x[..., :4], x[..., 4:]
+
+
+def _join(p: Array, q: Array) -> Array:
+    return jnp.concatenate([p, q], axis=-1)
+
+
+def _pure(v: Array) -> Array:
+    """The pure quaternion (0, v) of a 3-vector."""
+    return jnp.concatenate([jnp.zeros_like(v[..., :1]), v], axis=-1)
+
+
+def identity(shape: tuple[int, ...] = (), dtype=None) -> Array:
+    """The identity pose 1 + ε0."""
+    return _join(quat.identity(shape, dtype), jnp.zeros(shape + (4,), dtype or jnp.zeros(()).dtype))
+
+
+def from_rt(r: Array, t: Array) -> Array:
+    """r + ε/2·t·r from a unit quaternion r and a translation 3-vector t (eq. 6)."""
+    r, tq = jnp.broadcast_arrays(r, _pure(t))
+    return _join(r, 0.5 * quat.mul(tq, r))
+
+
+def rotation(x: Array) -> Array:
+    """The rotation quaternion r = p (Section 3.3)."""
+    return x[..., :4]
+
+
+def translation(x: Array) -> Array:
+    """The translation t = 2·q·p* as a 3-vector (Section 3.3)."""
+    p, q = _split(x)
+    return 2 * quat.mul(q, quat.conj(p))[..., 1:]
+
+
+def mul(a: Array, b: Array) -> Array:
+    """(p₁ + εq₁)(p₂ + εq₂) = p₁p₂ + ε(p₁q₂ + q₁p₂): the pose b expressed after a."""
+    p1, q1 = _split(a)
+    p2, q2 = _split(b)
+    return _join(quat.mul(p1, p2), quat.mul(p1, q2) + quat.mul(q1, p2))
+
+
+def conj(x: Array) -> Array:
+    """Conjugate p* + εq* (Section 3.2); the inverse of a unit dual quaternion."""
+    p, q = _split(x)
+    return _join(quat.conj(p), quat.conj(q))
+
+
+def inv(x: Array) -> Array:
+    """(p + εq)⁻¹ = p⁻¹ − ε·p⁻¹·q·p⁻¹, for any x with p ≠ 0."""
+    p, q = _split(x)
+    pi = quat.inv(p)
+    return _join(pi, -quat.mul(pi, quat.mul(q, pi)))
+
+
+def norm(x: Array) -> Array:
+    """The dual-number norm ‖x‖ = sqrt(x*x) = ‖p‖ + ε⟨p, q⟩/‖p‖, returned as (..., 2)."""
+    p, q = _split(x)
+    n = quat.norm(p)
+    return jnp.stack([n, jnp.sum(p * q, axis=-1) / n], axis=-1)
+
+
+def normalize(x: Array) -> Array:
+    """x/‖x‖: unit real part and dual part orthogonal to it."""
+    p, q = _split(x)
+    n2 = jnp.sum(p * p, axis=-1, keepdims=True)
+    n = jnp.sqrt(n2)
+    pn = p / n
+    return _join(pn, q / n - pn * (jnp.sum(p * q, axis=-1, keepdims=True) / n2))
+
+
+def is_unit(x: Array, atol: float = 1e-5) -> Array:
+    """‖p‖ = 1 and ⟨p, q⟩ = 0 within atol (Section 3.2)."""
+    p, q = _split(x)
+    return (jnp.abs(quat.norm(p) - 1) <= atol) & (jnp.abs(jnp.sum(p * q, axis=-1)) <= atol)
+
+
+def transform_point(x: Array, v: Array) -> Array:
+    """The 3-vector v moved by the pose x: r·v·r* + t."""
+    return quat.rotate(rotation(x), v) + translation(x)
+
+
+def from_matrix(m: Array) -> Array:
+    """Pose of a 4×4 homogeneous transform (rotation with w ≥ 0)."""
+    return from_rt(quat.from_matrix(m[..., :3, :3]), m[..., :3, 3])
+
+
+def to_matrix(x: Array) -> Array:
+    """4×4 homogeneous transform of a unit dual quaternion."""
+    rt = jnp.concatenate([quat.to_matrix(rotation(x)), translation(x)[..., :, None]], axis=-1)
+    bottom = jnp.broadcast_to(jnp.array([0, 0, 0, 1], rt.dtype), rt.shape[:-2] + (1, 4))
+    return jnp.concatenate([rt, bottom], axis=-2)
+
+
+def log(x: Array) -> Array:
+    """Screw logarithm of a unit dual quaternion, a pure dual quaternion (0, ω/2) + ε(0, u/2).
+
+    Evaluated as the dual-number extension of quat.log: the real part is ln r, the dual part its
+    derivative along q. Unit inputs are assumed (scalar parts are returned as 0).
+    """
+    p, q = _split(x)
+    w, v = p[..., :1], p[..., 1:]
+    wd, vd = q[..., :1], q[..., 1:]
+    f, g = quat._atan_ratio(jnp.sum(v * v, axis=-1, keepdims=True), w)
+    # d(φ/s) along q, using the unit constraint ⟨p, q⟩ = 0: −w_d·(s − φw)/s³.
+    fd = -wd * g
+    zero = jnp.zeros_like(w)
+    return jnp.concatenate([zero, v * f, zero, vd * f + v * fd], axis=-1)
+
+
+def exp(x: Array) -> Array:
+    """Exponential of a dual quaternion (a + ε b), inverse of :func:`log` on unit poses."""
+    p, q = _split(x)
+    a, u = p[..., :1], p[..., 1:]
+    b, ud = q[..., :1], q[..., 1:]
+    theta2 = jnp.sum(u * u, axis=-1, keepdims=True)
+    sinc, dsinc = quat._sinc(theta2)
+    theta = quat._safe_norm(u)[..., None]
+    dot = jnp.sum(u * ud, axis=-1, keepdims=True)
+    real = jnp.concatenate([jnp.cos(theta), u * sinc], axis=-1)
+    dual = jnp.concatenate([-sinc * dot, ud * sinc + u * (dot * dsinc)], axis=-1)
+    # The scalar parts commute with everything: exp(a + εb) = e^a (1 + εb).
+    ea = jnp.exp(a)
+    return _join(ea * real, ea * (dual + b * real))
+
+
+def pow(x: Array, c: Array) -> Array:
+    """x^c = exp(c·log x) (Sections 3.4, 3.7); no double-cover flip."""
+    c = jnp.asarray(c, dtype=x.dtype)[..., None]
+    return exp(c * log(x))
+
+
+def canonical(x: Array) -> Array:
+    """x or −x, whichever has a non-negative real scalar: the same pose, shortest-path log."""
+    return jnp.where(x[..., :1] < 0, -x, x)
+
+
+def sclerp(p: Array, q: Array, t: Array) -> Array:
+    """ScLERP Φ(p, q, t) = p(p*q)^t along the shortest path (eq. 8)."""
+    return mul(p, pow(canonical(mul(conj(p), q)), t))
+
+
+def rel(p: Array, q: Array) -> Array:
+    """DQrel(p, q) = r₁*r₂ + ε/2·(t₂ − t₁)·r₁*r₂ (eq. 9, as written).
+
+    The rotation is the body-frame relative rotation r₁*r₂, but the translation t₂ − t₁ stays in the
+    world frame. It therefore differs from the relative transform p*·q, whose translation is
+    r₁*(t₂ − t₁)r₁ (expressed in p's frame): the two agree only when r₁ is the identity. Eq. 9 is what
+    the controller stores as an observed displacement, so a displacement is independent of where in
+    the workspace the end effector points.
+    """
+    return from_rt(quat.mul(quat.conj(rotation(p)), rotation(q)), translation(q) - translation(p))
+
+
+def dist_sq(p: Array, q: Array) -> Array:
+    """DQdist(p, q)² (eq. 10), smooth everywhere but at 180° relative rotation; see :func:`dist`."""
+    b = rel(p, q)
+    w, v, d = b[..., 0], b[..., 1:4], b[..., 4:]
+    v2 = jnp.sum(v * v, axis=-1)
+    # (1 − |w|)² written as (|v|²/(1 + |w|))², exact for a unit real part and free of the
+    # cancellation that would lose small rotations in float32.
+    one_minus_w = v2 / (1 + jnp.abs(w))
+    return one_minus_w**2 + v2 + jnp.sum(d * d, axis=-1)
+
+
+def dist(p: Array, q: Array) -> Array:
+    """DQdist(p, q) = ‖vec8(1 + ε0) − vec8(DQrel(p, q))‖ (eq. 10), minimised over p ≡ −p.
+
+    The "null dual quaternion" of eq. 10 is read as the identity pose 1 + ε0 (a literal zero would
+    give a distance ≥ 1 that never vanishes). Closed form: sqrt(2 − 2|cos(θ/2)| + |t₂ − t₁|²/4) for a
+    relative rotation angle θ. The gradient at p = q is taken as 0 (the subgradient).
+    """
+    d2 = dist_sq(p, q)
+    pos = d2 > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, d2, 1)), 0)
+
+
+def scale(x: Array, c: Array) -> Array:
+    """DQscale(x, c) = r^c + ε c/2·t·r^c (eq. 11), with r taken in its w ≥ 0 hemisphere."""
+    c = jnp.asarray(c, dtype=x.dtype)
+    r = quat._shortest(quat.identity(dtype=x.dtype), rotation(x))
+    return from_rt(quat.pow(r, c), c[..., None] * translation(x))
+
+
+def lc(Q: Array, w: Array) -> Array:
+    """DQLC(Q, w) = ∏ r_i^{w_i} + ε/2·(Σ w_i t_i)·∏ r_i^{w_i} (eqs. 12–15).
+
+    ``Q`` is (..., k, 8), ``w`` is (..., k). The product is ordered left to right,
+    r' = r₁^{w₁}·r₂^{w₂}···r_k^{w_k} (eq. 12); each r_i is first taken in its w ≥ 0 hemisphere, so
+    the result depends on the poses, not on the sign of their quaternions.
+    """
+    w = jnp.asarray(w, dtype=Q.dtype)
+    r = quat._shortest(quat.identity(dtype=Q.dtype), rotation(Q))
+    rw = quat.pow(r, w)
+    prod = rw[..., 0, :]
+    for i in range(1, Q.shape[-2]):
+        prod = quat.mul(prod, rw[..., i, :])
+    t = jnp.sum(w[..., None] * translation(Q), axis=-2)
+    return from_rt(prod, t)
