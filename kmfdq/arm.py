@@ -184,7 +184,7 @@ def _cast_floats(tree, dtype):
 def build(params: ArmParams = ArmParams(), dtype=None) -> tuple[mujoco.MjModel, mjx.Model]:
     """Compiles mjcf(params) with MuJoCo and puts it on MJX, floats cast to dtype (default: JAX's float, float32)."""
     mj_model = mujoco.MjModel.from_xml_string(mjcf(params))
-    dtype = jnp.dtype(float) if dtype is None else jnp.dtype(dtype)
+    dtype = jax.dtypes.canonicalize_dtype(jnp.float64 if dtype is None else dtype)
     mjx_model = _cast_floats(mjx.put_model(mj_model), dtype)
     return mj_model, mjx_model
 
@@ -223,13 +223,9 @@ def reset(model: mjx.Model, qpos) -> mjx.Data:
     return _strong(data, dtype)
 
 
-def _site_id(model: mjx.Model) -> int:
-    return 0  # the arm has one site, "ee"; mjx.Model carries no names to look it up by
-
-
 def observe(data: mjx.Data) -> jax.Array:
     """End-effector pose (8,) as the unit DQ r + eps/2 t r of the "ee" site: all the controller sees."""
-    rot = data.site_xmat[0].reshape(3, 3)
+    rot = data.site_xmat[0].reshape(3, 3)  # the arm's only site is "ee"
     r = quat.from_matrix(rot)
     return dq.from_rt(r, data.site_xpos[0])
 

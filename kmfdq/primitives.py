@@ -1,0 +1,114 @@
+"""Actuation primitives (eq. 18): square-wave joint torques executed on the MJX arm, then a damping brake.
+
+A primitive is a torque magnitude per joint, tau (n_joints,).  ``execute`` applies the square
+wave of eq. 18 from rest for ``Primitive.duration`` seconds and then lets the arm settle for
+``Primitive.brake`` seconds with zero torque and the joint damping raised to
+``Primitive.brake_damping``.  The brake needs no joint sensing: it is a passive damper
+switched on for a fixed time.  One ``lax.scan`` runs both phases.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+__all__ = ["Primitive", "square_wave", "n_steps", "schedule", "execute"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Primitive:
+    """Timing of one actuation primitive (eq. 18) and its settling brake; hashable, a jit static argument."""
+
+    duration: float = 0.3
+    brake: float = 0.1
+    brake_damping: float = 50.0
+
+    def __post_init__(self):
+        for name, allow_zero in (("duration", False), ("brake", True), ("brake_damping", True)):
+            value = getattr(self, name)
+            try:
+                value = float(value)
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"Primitive.{name} must be a number, got {value!r}") from e
+            if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
+                bound = ">= 0" if allow_zero else "> 0"
+                raise ValueError(f"Primitive.{name} must be finite and {bound}, got {value}")
+            object.__setattr__(self, name, value)
+
+
+def square_wave(tau, t, duration):
+    """Eq. 18 with t0 = 0: +tau for t in [0, d/2), -tau for t in [d/2, d], 0 otherwise; tau (...,n), t (...)."""
+    tau = jnp.asarray(tau)
+    t = jnp.asarray(t, tau.dtype)[..., None]
+    sign = jnp.where((t >= 0) & (t < duration / 2), 1.0, 0.0) - jnp.where(
+        (t >= duration / 2) & (t <= duration), 1.0, 0.0
+    )
+    return sign.astype(tau.dtype) * tau
+
+
+def _round_up(x: float) -> int:
+    """Smallest integer >= x, tolerating x a few ulps above an integer (0.3 / 0.002 = 150.00000000000003)."""
+    return max(int(math.ceil(x - 1e-9 * max(1.0, abs(x)))), 0)
+
+
+def n_steps(prim: Primitive, dt: float) -> tuple[int, int]:
+    """Physics steps of the wave and of the brake for time step dt (static Python ints)."""
+    dt = float(dt)
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be finite and > 0, got {dt}")
+    return _round_up(prim.duration / dt), _round_up(prim.brake / dt)
+
+
+def schedule(prim: Primitive, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per-step torque factor (n,) (eq. 18 averaged over each step, times tau) and brake flags (n,) as numpy.
+
+    Step k holds its torque over [k dt, (k+1) dt).  The factor is the mean of eq. 18's sign over that
+    interval, so it is exactly +1 / -1 where the interval lies in one half of the wave, and the wave's
+    net impulse is zero for every dt (a step straddling d/2 gets 0, one straddling d a fraction).
+    """
+    n_wave, n_brake = n_steps(prim, dt)
+    t0 = np.arange(n_wave, dtype=np.float64) * dt
+    t1 = t0 + dt
+    half, end = prim.duration / 2, prim.duration
+    overlap = lambda a, b: np.clip(np.minimum(t1, b) - np.maximum(t0, a), 0.0, None)
+    factor = (overlap(0.0, half) - overlap(half, end)) / dt
+    factor = np.round(factor, 12)  # snap 1 - 1e-16 to 1 so that float32 and float64 agree
+    factor = np.concatenate([factor, np.zeros(n_brake)])
+    braking = np.concatenate([np.zeros(n_wave, bool), np.ones(n_brake, bool)])
+    return factor, braking
+
+
+def _like(tree, ref):
+    """tree with every array leaf cast to the dtype of the matching leaf of ref (strong-typed)."""
+    return jax.tree_util.tree_map(
+        lambda x, r: jnp.asarray(x, r.dtype) if isinstance(r, jax.Array) else x, tree, ref
+    )
+
+
+def execute(model: mjx.Model, data: mjx.Data, tau, prim: Primitive, dt: float) -> mjx.Data:
+    """Runs primitive tau (n_joints,) (eq. 18, clipped to the torque limit) from rest, then the brake; one lax.scan.
+
+    dt must be the model's time step as a Python float (e.g. ArmParams.timestep); prim and dt are
+    static (jit with static_argnames=("prim", "dt")).  Returns the data after the brake, with the
+    same dtypes as the input so that feeding it back to the jitted function does not retrace.
+    """
+    factor, braking = schedule(prim, dt)
+    lo, hi = model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1]
+    tau = jnp.clip(jnp.asarray(tau, data.ctrl.dtype), lo, hi)
+    normal = model.dof_damping
+    braked = jnp.full_like(normal, prim.brake_damping)
+
+    def step(d, x):
+        f, brake = x
+        m = model.replace(dof_damping=jnp.where(brake, braked, normal))
+        d = d.replace(ctrl=(f * tau).astype(d.ctrl.dtype))
+        return _like(mjx.step(m, d), d), None
+
+    xs = (jnp.asarray(factor, data.ctrl.dtype), jnp.asarray(braking))
+    out, _ = jax.lax.scan(step, data, xs)
+    return _like(out, data)
