@@ -1,0 +1,40 @@
+# The paper's robustness study (Section 5): 100 random trials, a 100-step budget, the 3-DOF arm of
+# Table 1. Every key is validated on load (kmfdq/config.py); anything omitted takes the default there.
+seed: 0
+trials:
+  n: 100
+  budget: 100                 # primitives; success_rate counts exploration too
+  start_low_deg: [-180, -150, -150]
+  start_high_deg: [180, 150, 150]
+  target_low_deg: [-180, -150, -150]
+  target_high_deg: [180, 150, 150]
+  target_offset_deg: null     # null: targets independent of starts; a number: start ± offset per joint
+arm:
+  link_lengths: [0.5, 0.5, 0.5]
+  link_masses: [1.0, 1.0, 1.0]
+  damping: 0.05
+  torque_limit: 10.0          # |b_j| ≤ 10 N·m
+  gravity: false
+  timestep: 0.002
+  link_length_spread: 0.0     # per-trial relative spread; the controller is never told
+  link_mass_spread: 0.0
+primitive:
+  duration: 0.3               # square wave d_p (eq. 18)
+  brake: 0.1                  # settling: joint damping raised for this long, no joint sensing
+  brake_damping: 50.0
+controller:
+  k: 4
+  sigma: 0.01                 # termination accuracy on DQdist
+  step_cap: 0.05              # ScLERP sub-goal at most this DQdist from the current pose
+  memory: 160
+  initial_explore: 8
+  explore_torque: 1.0         # exploratory torques uniform in ±1 N·m
+  reexplore_count: 2
+  reexplore_max: 40
+  surprise_ratio: 0.5         # re-explore when dist(anticipated, achieved) > ratio·|anticipated|
+  surprise_min: 0.005         # ... and > this
+  regression:
+    max_iter: 100
+    tol: 1.0e-10
+run:
+  chunk: 10                   # primitives per jitted chunk (progress granularity)
