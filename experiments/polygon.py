@@ -1,0 +1,40 @@
+"""The polygon experiment of Section 5 (Table 2, Figs. 3–6).
+
+    python experiments/polygon.py --config configs/polygon.yaml --out runs/polygon
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from kmfdq import compile_cache, config, plots, polygon, rundir  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--config", default="configs/polygon.yaml", help="YAML polygon config")
+    ap.add_argument("--out", default=None, help="run directory (default: runs/polygon-<timestamp>)")
+    ap.add_argument("--overwrite", action="store_true", help="replace an existing run directory")
+    args = ap.parse_args(argv)
+
+    cfg = config.load(args.config, config.PolygonConfig)
+    out = rundir.create(args.out, "polygon", args.overwrite)
+    compile_cache.enable()
+    r = polygon.run(cfg)
+    m = polygon.metrics(r)
+    rundir.save(out, cfg, m, polygon.arrays(r))
+    plots.polygon_figures(r, out)
+    print(f"{'target':>6} {'reached':>7} {'steps':>5} {'control':>7} {'pos err mm':>10} {'ori err deg':>11}")
+    for t in m["targets"]:
+        print(f"{t['target']:>6} {str(t['reached']):>7} {t['steps']:>5} {t['control_steps']:>7} "
+              f"{t['pos_err_mm']:>10.3f} {t['ori_err_deg']:>11.4f}")
+    print(f"run directory: {out}")
+    return m
+
+
+if __name__ == "__main__":
+    main()

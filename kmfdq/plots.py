@@ -1,0 +1,95 @@
+"""Figures: the sweep's success curve and the polygon experiment's Figs. 3–6."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def success_curve(cfg, r: dict, path: Path) -> None:
+    """Fraction of trials done vs. primitives spent, with the final position/orientation errors."""
+    n, budget = r["reached"].size, cfg.trials.budget
+    h = r["dist_trace"].shape[1]
+    x = np.arange(h + 1)
+    done_at = np.where(r["reached"], r["done_step"], np.iinfo(np.int32).max)
+    done_ctrl = np.where(r["reached"], r["done_control_step"], np.iinfo(np.int32).max)
+    fig, ax = plt.subplots(1, 3, figsize=(14, 4))
+    ax[0].step(x, [(done_at <= s).mean() for s in x], where="post", label="all primitives")
+    ax[0].step(x, [(done_ctrl <= s).mean() for s in x], where="post", label="control steps only")
+    ax[0].axvline(budget, color="k", ls=":", lw=1, label=f"budget {budget}")
+    ax[0].set(xlabel="primitives spent", ylabel="fraction of trials at target", ylim=(0, 1.02),
+              title=f"{n} trials")
+    ax[0].legend(loc="lower right")
+    ok = r["reached"]
+    ax[1].hist(1000 * r["pos_err_m"][ok], bins=20)
+    ax[1].set(xlabel="final position error (mm)", ylabel="trials", title="successes")
+    ax[2].hist(np.rad2deg(r["ori_err_rad"][ok]), bins=20)
+    ax[2].set(xlabel="final orientation error (deg)", title="successes")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _translation(pose: np.ndarray) -> np.ndarray:
+    """Translation t = 2·q·p* of unit DQs (numpy, for plotting)."""
+    p, q = pose[..., :4], pose[..., 4:]
+    pw, pv = p[..., :1], -p[..., 1:]
+    qw, qv = q[..., :1], q[..., 1:]
+    return 2 * (qw * pv + pw * qv + np.cross(qv, pv))
+
+
+def polygon_figures(r: dict, out: Path) -> None:
+    """Figs. 3–6: trajectory with orthogonal views, primitives and joints for target 1, distances."""
+    segs = r["segments"]
+    path = np.concatenate([_translation(r["start_pose"])[None]] + [_translation(s["pose"]) for s in segs])
+    targets = np.stack([_translation(s["target"]) for s in segs])
+
+    fig = plt.figure(figsize=(14, 4))  # Fig. 3
+    ax = fig.add_subplot(1, 4, 1, projection="3d")
+    ax.plot(*path.T, color="goldenrod", lw=1.5)
+    ax.scatter(*targets.T, color="crimson", s=30)
+    ax.set(xlabel="x (m)", ylabel="y (m)", zlabel="z (m)", title="end-effector trajectory")
+    for j, (a, b, name) in enumerate([(0, 1, "top (x-y)"), (0, 2, "front (x-z)"), (1, 2, "side (y-z)")]):
+        ax2 = fig.add_subplot(1, 4, j + 2)
+        ax2.plot(path[:, a], path[:, b], color="goldenrod", lw=1.5)
+        ax2.scatter(targets[:, a], targets[:, b], color="crimson", s=20, zorder=3)
+        for i, t in enumerate(targets):
+            ax2.annotate(str(i + 1), t[[a, b]], textcoords="offset points", xytext=(4, 4))
+        ax2.set(xlabel="xyz"[a] + " (m)", ylabel="xyz"[b] + " (m)", title=name, aspect="equal")
+    fig.tight_layout()
+    fig.savefig(out / "fig3_trajectory.png", dpi=110)
+    plt.close(fig)
+
+    s = segs[0]
+    fig, ax = plt.subplots(figsize=(7, 3.5))  # Fig. 4
+    for j in range(s["tau"].shape[1]):
+        ax.step(np.arange(len(s["tau"])), s["tau"][:, j], where="post", label=f"joint {j + 1}")
+    ax.set(xlabel="step", ylabel="primitive magnitude τ_p (N·m)", title="primitives sent, target 1")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "fig4_primitives.png", dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))  # Fig. 5
+    q = np.concatenate([r["q_start"][None], s["qpos"]])
+    for j in range(q.shape[1]):
+        ax.plot(np.rad2deg(q[:, j]), label=f"joint {j + 1}")
+    ax.set(xlabel="step", ylabel="joint position (deg)", title="joint positions, target 1 (simulator only)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "fig5_joints.png", dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))  # Fig. 6
+    for i, s in enumerate(segs):
+        ax.plot(s["dist"], label=f"target {i + 1}")
+    ax.set(xlabel="step", ylabel="DQdist to target", title="pose distance (eq. 10)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "fig6_distance.png", dpi=110)
+    plt.close(fig)

@@ -1,0 +1,76 @@
+"""The polygon experiment (Section 5, Table 2, Figs. 3–6): reach target poses in order.
+
+The controller's memory is kept from one target to the next; only its done flag and its
+re-exploration allowance are reset when a new target is given. Joint angles are read from the
+simulator for Fig. 5 only.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from kmfdq import dq, quat, sweep
+from kmfdq.config import PolygonConfig
+
+CHUNK = 10
+
+
+def target_poses(cfg: PolygonConfig) -> jnp.ndarray:
+    """Table 2's targets as unit DQs (position, Euler XYZ → r + ε/2·t·r)."""
+    pos = jnp.asarray([t.position for t in cfg.targets])
+    r = quat.from_euler_xyz(jnp.asarray([t.euler_xyz for t in cfg.targets]))
+    return dq.from_rt(r, pos.astype(r.dtype))
+
+
+def run(cfg: PolygonConfig) -> dict:
+    """Reaches each target in turn; returns per-target traces and results."""
+    ro = sweep.make_rollout(cfg.arm, cfg.primitive, cfg.controller, CHUNK)
+    dtype = jnp.zeros(()).dtype
+    models = ro.models(jnp.asarray([cfg.arm.link_lengths], dtype), jnp.asarray([cfg.arm.link_masses], dtype))
+    q0 = jnp.deg2rad(jnp.asarray([cfg.start_deg], dtype))
+    key = jax.random.split(jax.random.key(cfg.seed), 1)
+    carry = ro.start(models, q0, key)
+    start_pose = np.asarray(carry.pose[0])
+    fresh = carry.stats
+    segments = []
+    for target in target_poses(cfg):
+        targets = target[None]
+        carry = carry._replace(stats=fresh, cstate=carry.cstate._replace(
+            done=jnp.zeros_like(carry.cstate.done), reexplored=jnp.zeros_like(carry.cstate.reexplored)))
+        traces = []
+        while True:
+            carry, trace = ro.run_chunk(models, targets, carry, cfg.budget)
+            traces.append([np.asarray(x)[:, 0] for x in trace])
+            if bool(sweep.finished(carry.stats, cfg.budget)[0]):
+                break
+        st = jax.tree.map(lambda x: int(x[0]), carry.stats)
+        n = st.steps
+        dist, tau, pose, qpos = (np.concatenate([t[j] for t in traces])[:n + 1] for j in range(4))
+        pos_err, ori_err = sweep.errors(carry.pose[:1], targets)
+        segments.append(dict(
+            target=np.asarray(target), reached=st.done_step >= 0 and not st.nan, steps=n,
+            control_steps=st.control_steps, dist=dist, tau=tau[:n], pose=pose[:n], qpos=qpos[:n],
+            pos_err_mm=float(1000 * pos_err[0]), ori_err_deg=float(np.rad2deg(ori_err[0])),
+        ))
+    return dict(start_pose=start_pose, q_start=np.asarray(q0[0]), segments=segments)
+
+
+def metrics(r: dict) -> dict:
+    """Per-target steps and final errors."""
+    return dict(
+        all_reached=all(s["reached"] for s in r["segments"]),
+        targets=[dict(target=i + 1, reached=bool(s["reached"]), steps=s["steps"],
+                      control_steps=s["control_steps"], pos_err_mm=s["pos_err_mm"],
+                      ori_err_deg=s["ori_err_deg"]) for i, s in enumerate(r["segments"])],
+    )
+
+
+def arrays(r: dict) -> dict:
+    """Flat arrays for the run directory's npz."""
+    out = dict(start_pose=r["start_pose"], q_start=r["q_start"])
+    for i, s in enumerate(r["segments"]):
+        for k in ("target", "dist", "tau", "pose", "qpos"):
+            out[f"t{i + 1}_{k}"] = s[k]
+    return out
