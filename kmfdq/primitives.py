@@ -94,8 +94,9 @@ def execute(model: mjx.Model, data: mjx.Data, tau, prim: Primitive, dt: float) -
     """Runs primitive tau (n_joints,) (eq. 18, clipped to the torque limit) from rest, then the brake; one lax.scan.
 
     dt must be the model's time step as a Python float (e.g. ArmParams.timestep); prim and dt are
-    static (jit with static_argnames=("prim", "dt")).  Returns the data after the brake, with the
-    same dtypes as the input so that feeding it back to the jitted function does not retrace.
+    static (jit with static_argnames=("prim", "dt")).  Returns the data after the brake, passed through
+    mjx.forward so that its site poses belong to its final qpos (as reset's do), with the same dtypes as
+    the input so that feeding it back to the jitted function does not retrace.
     """
     factor, braking = schedule(prim, dt)
     lo, hi = model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1]
@@ -111,4 +112,5 @@ def execute(model: mjx.Model, data: mjx.Data, tau, prim: Primitive, dt: float) -
 
     xs = (jnp.asarray(factor, data.ctrl.dtype), jnp.asarray(braking))
     out, _ = jax.lax.scan(step, data, xs)
-    return _like(out, data)
+    # mjx.step leaves positions-derived fields (site poses) at the last step's start: bring them up to date
+    return _like(mjx.forward(model, out), data)

@@ -51,6 +51,8 @@ def native_rollout(params, qpos, tau, prim):
         m.dof_damping[:] = prim.brake_damping if b else normal
         d.ctrl[:] = f * tau
         mujoco.mj_step(m, d)
+    m.dof_damping[:] = normal
+    mujoco.mj_forward(m, d)  # as execute does: site poses of the final qpos
     return m, d
 
 
@@ -70,6 +72,11 @@ def pose_error(x, y):
 @pytest.fixture(scope="module")
 def model():
     return arm.build(PARAMS)
+
+
+@pytest.fixture(scope="module")
+def fk():
+    return jax.jit(arm.fk)
 
 
 @pytest.fixture(scope="module")
@@ -152,9 +159,8 @@ def test_mjcf_site_is_dh_frame3():
         np.testing.assert_allclose(d.site_xmat[0].reshape(3, 3), rot, atol=1e-6)
 
 
-def test_fk_reproduces_table2(model):
+def test_fk_reproduces_table2(model, fk):
     _, mx = model
-    fk = jax.jit(arm.fk)
     for q, pos, euler in TABLE2:
         q = np.deg2rad(q)
         x = fk(mx, q)
@@ -164,7 +170,7 @@ def test_fk_reproduces_table2(model):
         assert dq.dist(x, arm.dh_fk(jnp.asarray(PARAMS.link_lengths), jnp.asarray(q))) < 1e-5
 
 
-def test_mjx_matches_native_rollout(model, single):
+def test_mjx_matches_native_rollout(model, single, fk):
     _, mx = model
     reset, execute = single
     q0, tau = Q0[0], jnp.asarray(TAU[0])
@@ -174,6 +180,7 @@ def test_mjx_matches_native_rollout(model, single):
     pos, rot = pose_error(arm.observe(data), native_pose(d))
     assert pos < 1e-4 and rot < 1e-4
     assert float(jnp.max(jnp.abs(data.qpos - q0))) > 0.1  # the primitive did move the arm
+    assert dq.dist(arm.observe(data), fk(mx, data.qpos)) < 1e-5  # the observed pose is that of the final qpos
 
 
 def test_instances_fields_equal_compiled(model):
