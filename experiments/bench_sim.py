@@ -1,13 +1,15 @@
 """Simulator benchmark: MJX env-steps/s vs native mujoco.rollout, residual speed after the brake, time-step study.
 
-  python experiments/bench_sim.py [--quick] [--out results.json]
+  python experiments/bench_sim.py [--quick] [--out results.json] [--host-devices 2]
 
 Throughput: B arms each run one primitive's worth of steps (eq. 18 wave, then zero torque) from
 random starts; MJX is a jitted, vmapped lax.scan of mjx.step (timed after compilation, best of
 --repeats, interleaved with the native runs), native is mujoco.rollout with 2 threads on the same
 time step, controls and step count.  ``mjx+flags`` also disables constraint/sensor/warm-start work
 (irrelevant here: the arm has no constraints, so mjx.forward skips the solver either way).
-``execute`` is kmfdq.primitives.execute (wave + damping brake) vmapped.
+``execute`` is kmfdq.primitives.execute (wave + damping brake) vmapped.  Env-steps per CPU-second
+(process CPU time, all threads) are printed too: steadier than wall time on a shared machine, and
+they show that XLA runs the MJX batch on about one core while the rollout uses two.
 
 Settle: max |qvel| after primitives.execute (0.3 s wave + 0.1 s brake) for random starts and random
 |tau| <= 10, plus the +-10 corners.
@@ -24,17 +26,35 @@ import json
 import math
 import os
 import platform
+import sys
 import time
 
-import jax
-import jax.numpy as jnp
-import mujoco
-import numpy as np
-from mujoco import mjx
-from mujoco import rollout as mj_rollout
 
-from kmfdq import arm
-from kmfdq import primitives as P
+def _host_devices_flag(argv) -> int:
+    """--host-devices N, read before jax is imported: XLA fixes the CPU device count at start-up."""
+    for i, arg in enumerate(argv):
+        if arg == "--host-devices" and i + 1 < len(argv):
+            return int(argv[i + 1])
+        if arg.startswith("--host-devices="):
+            return int(arg.split("=", 1)[1])
+    return 1
+
+
+if _host_devices_flag(sys.argv) > 1:
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={_host_devices_flag(sys.argv)}"
+    )
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: E402
+from mujoco import mjx  # noqa: E402
+from mujoco import rollout as mj_rollout  # noqa: E402
+
+from kmfdq import arm  # noqa: E402
+from kmfdq import primitives as P  # noqa: E402
 
 TORQUE_MAX = 10.0
 
@@ -82,14 +102,11 @@ def native_states(mj_model, q0):
     return out
 
 
-def best_time(fn, repeats):
-    """Best wall time of fn() over repeats calls."""
-    best = math.inf
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
+def timed(fn):
+    """(wall s, process CPU s over all threads) of one call fn()."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - wall, time.process_time() - cpu
 
 
 def no_while_in_step(model):
@@ -125,17 +142,29 @@ def throughput(params, prim, batches, repeats, key):
             control = factor[None, :, None] * np.asarray(tau, np.float64)[:, None, :]
             states, _ = pool.rollout(mj_model, datas, state0, control)
             native_qpos = states[:, -1, 1 : 1 + mj_model.nq]
-            best = {name: math.inf for name in fns} | {"native": math.inf}
+            calls = {name: (lambda fn=fn: jax.block_until_ready(fn(q0, tau))) for name, fn in fns.items()}
+            devices = jax.devices()
+            if len(devices) > 1 and batch % len(devices) == 0:  # --host-devices: the batch split over CPU devices
+                sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
+                qs, ts = jax.device_put(q0, sharding), jax.device_put(tau, sharding)
+                fn = fns["mjx"]
+                jax.block_until_ready(fn(qs, ts))
+                calls[f"mjx/{len(devices)}dev"] = lambda: jax.block_until_ready(fn(qs, ts))
+            calls["native"] = lambda: pool.rollout(mj_model, datas, state0, control)
+            best = {name: math.inf for name in calls}
+            best_cpu = dict(best)
             for _ in range(repeats):  # interleaved, so that load from other processes hits all alike
-                for name, fn in fns.items():
-                    best[name] = min(best[name], best_time(lambda: jax.block_until_ready(fn(q0, tau)), 1))
-                best["native"] = min(best["native"], best_time(lambda: pool.rollout(mj_model, datas, state0, control), 1))
+                for name, call in calls.items():
+                    wall, cpu = timed(call)
+                    best[name], best_cpu[name] = min(best[name], wall), min(best_cpu[name], cpu)
             rate = {name: batch * n / s for name, s in best.items()}
+            rate_cpu = {name: batch * n / s for name, s in best_cpu.items()}
             rows.append(
                 dict(
                     batch=batch,
                     steps=n,
                     steps_per_s=rate,
+                    steps_per_cpu_s=rate_cpu,
                     native_over_mjx=rate["native"] / rate["mjx"],
                     native_over_mjx_flags=rate["native"] / rate["mjx+flags"],
                     compile_s=compile_s,
@@ -147,7 +176,9 @@ def throughput(params, prim, batches, repeats, key):
                 f"B={batch:5d}  mjx {rate['mjx']:>10,.0f}  mjx+flags {rate['mjx+flags']:>10,.0f}  "
                 f"execute {rate['execute']:>10,.0f}  native(2 thr) {rate['native']:>10,.0f} env-steps/s  "
                 f"native/mjx {r['native_over_mjx']:.2f}  |dq| {r['max_qpos_diff_mjx_native']:.1e}  "
-                f"(compile {compile_s['mjx']:.0f} s)",
+                f"(compile {compile_s['mjx']:.0f} s)\n"
+                f"         per CPU-second: mjx {rate_cpu['mjx']:>10,.0f}  native {rate_cpu['native']:>10,.0f}"
+                + "".join(f"  {k} {rate[k]:,.0f}/s ({rate_cpu[k]:,.0f}/CPU-s)" for k in rate if "dev" in k),
                 flush=True,
             )
     return rows, no_while_in_step(model)
@@ -260,6 +291,8 @@ def main():
     parser.add_argument("--out", default=None, help="write the results as JSON to this path")
     parser.add_argument("--repeats", type=int, default=None, help="timed repeats per case (best is kept)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--host-devices", type=int, default=1,
+                        help="also time MJX with the batch sharded over this many XLA CPU devices")
     args = parser.parse_args()
 
     params, prim = arm.ArmParams(), P.Primitive()
@@ -288,6 +321,7 @@ def main():
             load_after=os.getloadavg()[0],
             machine=platform.machine(),
             quick=args.quick,
+            host_devices=len(jax.devices()),
             repeats=repeats,
         ),
         params=dict(arm=vars(params), primitive=vars(prim)),
