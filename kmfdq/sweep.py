@@ -12,6 +12,7 @@ The trial axis is sharded over every visible device (``jax.sharding``).
 
 from __future__ import annotations
 
+import functools
 import math
 import sys
 import time
@@ -117,12 +118,14 @@ class Rollout(NamedTuple):
     run_chunk: Callable  # (models, targets, carry, budget) -> (carry, trace) after `chunk` primitives
 
 
+@functools.lru_cache(maxsize=8)
 def make_rollout(arm_cfg: ArmConfig, prim_cfg: PrimitiveConfig, ctrl_cfg, chunk: int,
                  controller: Controller | None = None) -> Rollout:
     """The batched rollout: per-trial arms, starts, FK targets, and a chunk of controller steps.
 
     ``run_chunk`` advances every trial by ``chunk`` primitives; a trial stops (frozen, zero torque)
     once it reached its target, produced a non-finite pose, or spent ``budget`` control steps.
+    Cached on its (hashable) arguments, so repeated runs of one config reuse the compiled code.
     Its trace is (dist to target before the step, torque sent, pose after, joint angles after) per
     step; the joint angles are for figures only.
     """
@@ -183,13 +186,18 @@ def finished(stats: Stats, budget: int) -> Array:
     return (stats.done_step >= 0) | stats.nan | (stats.control_steps >= budget)
 
 
-def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None = None) -> dict:
-    """Runs the whole study as one batched rollout; returns per-trial numpy arrays."""
+def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None = None,
+        controller: Controller | None = None) -> dict:
+    """Runs the whole study as one batched rollout; returns per-trial numpy arrays.
+
+    ``controller`` replaces the KMF-DQ controller of ``cfg.controller`` with any other
+    :class:`~kmfdq.controller.Controller` (same init/decide/record shape).
+    """
     n, budget, h = cfg.trials.n, cfg.trials.budget, horizon(cfg)
     mesh = _trial_mesh()
     padded = mesh.devices.size * math.ceil(n / mesh.devices.size)  # trial i is trial i whatever the padding
     trials = shard(sample_trials(cfg, jnp.arange(padded)), mesh)
-    ro = make_rollout(cfg.arm, cfg.primitive, cfg.controller, cfg.run.chunk)
+    ro = make_rollout(cfg.arm, cfg.primitive, cfg.controller, cfg.run.chunk, controller)
     models = ro.models(trials.link_lengths, trials.link_masses)
     targets = ro.fk(models, trials.q_target)
     carry = ro.start(models, trials.q_start, trials.key)

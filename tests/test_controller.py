@@ -1,0 +1,111 @@
+"""The KMF-DQ controller in isolation: pose-only inputs, holding, exploring, recording, surprise."""
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from kmfdq import controller, dq, quat
+from kmfdq.config import ControllerConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+CFG = ControllerConfig(k=4, memory=16, initial_explore=4, reexplore_count=2, reexplore_max=3)
+CTRL = controller.kmfdq(CFG, n_joints=3, tau_max=10.0)
+DECIDE = jax.jit(CTRL.decide)
+RECORD = jax.jit(CTRL.record)
+
+
+def pose(angle, t):
+    return dq.from_rt(quat.from_axis_angle(jnp.array([0.0, 0.0, 1.0]), angle), jnp.asarray(t, jnp.float32))
+
+
+def test_controller_module_imports_no_simulator():
+    tree = ast.parse((ROOT / "kmfdq" / "controller.py").read_text())
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            names |= {f"{node.module}.{a.name}" for a in node.names} | {node.module}
+    banned = ("mujoco", "kmfdq.arm", "kmfdq.primitives", "kmfdq.sweep", "kmfdq.polygon")
+    assert not [n for n in names if n.startswith(banned) or n in {"kmfdq.arm", "kmfdq.primitives"}], names
+    # And at run time: importing the controller loads no simulator.
+    code = "import sys, kmfdq.controller; bad = [m for m in sys.modules if m.startswith(('mujoco', 'kmfdq.arm', 'kmfdq.primitives'))]; assert not bad, bad"
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
+
+
+def test_explores_first_then_regresses():
+    p = pose(0.0, [0.5, 0.0, 0.0])
+    target = pose(0.3, [0.4, 0.2, 0.1])
+    s = CTRL.init(jax.random.key(0), p)
+    for i in range(CFG.initial_explore):
+        tau, s = DECIDE(s, p, target)
+        assert bool(s.exploring) and np.all(np.abs(np.asarray(tau)) <= CFG.explore_torque)
+        # A fake arm whose displacement is linear in the torque.
+        p2 = dq.mul(p, pose(0.05 * tau[2], 0.01 * tau))
+        s = RECORD(s, p, tau, p2)
+    assert int(s.memory.count) == CFG.initial_explore
+    tau, s2 = DECIDE(s, p, target)
+    assert not bool(s2.exploring) and not bool(s2.done)
+    assert np.all(np.isfinite(np.asarray(tau))) and np.all(np.abs(np.asarray(tau)) <= 10.0)
+    assert int(s2.explore_left) == 0
+
+
+def test_holds_at_target_and_freezes():
+    p = pose(0.1, [0.5, 0.2, 0.0])
+    s = CTRL.init(jax.random.key(1), p)
+    near = dq.mul(p, pose(1e-4, [1e-4, 0, 0]))
+    tau, s = DECIDE(s, p, near)
+    assert bool(s.done) and np.all(np.asarray(tau) == 0)
+    s2 = RECORD(s, p, tau, pose(1.0, [1.0, 1.0, 1.0]))
+    assert int(s2.memory.count) == 0  # frozen: nothing recorded once done
+
+
+def test_surprise_triggers_bounded_reexploration():
+    p = pose(0.0, [0.5, 0.0, 0.0])
+    s = CTRL.init(jax.random.key(2), p)._replace(explore_left=jnp.zeros((), jnp.int32))
+    anticipated = pose(0.0, [0.04, 0.0, 0.0])
+    s = s._replace(anticipated=anticipated, exploring=jnp.zeros((), bool))
+    # Achieved as anticipated: no surprise.
+    s_ok = RECORD(s, p, jnp.ones(3), dq.mul(p, anticipated))
+    assert int(s_ok.explore_left) == 0
+    # Achieved something else: re-explore reexplore_count primitives, at most reexplore_max in all.
+    far = dq.from_rt(dq.rotation(p), dq.translation(p) + jnp.array([0.0, 0.1, 0.0]))
+    s1 = RECORD(s, p, jnp.ones(3), far)
+    assert int(s1.explore_left) == 2 and int(s1.reexplored) == 2
+    s1 = s1._replace(explore_left=jnp.zeros((), jnp.int32))
+    s2 = RECORD(s1, p, jnp.ones(3), far)
+    assert int(s2.explore_left) == 1 and int(s2.reexplored) == 3  # capped at reexplore_max = 3
+    s3 = RECORD(s2._replace(explore_left=jnp.zeros((), jnp.int32)), p, jnp.ones(3), far)
+    assert int(s3.explore_left) == 0
+
+
+def test_nearest_uses_start_poses_and_ignores_empty_slots():
+    p = pose(0.0, [0.5, 0.0, 0.0])
+    s = CTRL.init(jax.random.key(3), p)
+    starts = [pose(0.0, [0.5 + 0.1 * i, 0, 0]) for i in range(6)]
+    for st in starts:
+        s = RECORD(s, st, jnp.zeros(3), st)
+    idx = np.asarray(controller.nearest(s.memory, pose(0.0, [0.78, 0, 0]), 4))
+    assert sorted(idx.tolist()) == [1, 2, 3, 4]  # starts 0.6–0.9 are nearest to 0.78; slots ≥ 6 are empty
+
+
+def test_subgoal_is_capped_and_on_the_screw_path():
+    p, t = pose(0.0, [0.5, 0.0, 0.0]), pose(1.0, [0.0, 0.5, 0.3])
+    g = controller.subgoal(p, t, 0.05)
+    assert abs(float(dq.dist(p, g)) - 0.05) < 0.01
+    assert float(dq.dist(g, t)) < float(dq.dist(p, t))
+    close = dq.mul(p, pose(0.001, [0.001, 0, 0]))
+    assert float(dq.dist(controller.subgoal(p, close, 0.05), close)) < 1e-6
+
+
+def test_decide_vmaps_over_trials():
+    ps = jax.vmap(lambda a: pose(a, [0.5, a, 0.0]))(jnp.linspace(0, 0.3, 5))
+    s = jax.vmap(CTRL.init)(jax.random.split(jax.random.key(4), 5), ps)
+    tau, s2 = jax.jit(jax.vmap(CTRL.decide))(s, ps, ps[::-1])
+    assert tau.shape == (5, 3) and s2.memory.start.shape == (5, 16, 8)
