@@ -187,8 +187,8 @@ def finished(stats: Stats, budget: int) -> Array:
 
 
 def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None = None,
-        controller: Controller | None = None) -> dict:
-    """Runs the whole study as one batched rollout; returns per-trial numpy arrays.
+        controller: Controller | None = None, first: int = 0) -> dict:
+    """Runs trials ``first … first + cfg.trials.n − 1`` as one batched rollout; per-trial numpy arrays.
 
     ``controller`` replaces the KMF-DQ controller of ``cfg.controller`` with any other
     :class:`~kmfdq.controller.Controller` (same init/decide/record shape).
@@ -196,7 +196,7 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
     n, budget, h = cfg.trials.n, cfg.trials.budget, horizon(cfg)
     mesh = _trial_mesh()
     padded = mesh.devices.size * math.ceil(n / mesh.devices.size)  # trial i is trial i whatever the padding
-    trials = shard(sample_trials(cfg, jnp.arange(padded)), mesh)
+    trials = shard(sample_trials(cfg, first + jnp.arange(padded)), mesh)
     ro = make_rollout(cfg.arm, cfg.primitive, cfg.controller, cfg.run.chunk, controller)
     models = ro.models(trials.link_lengths, trials.link_masses)
     targets = ro.fk(models, trials.q_target)

@@ -1,0 +1,166 @@
+"""The robustness study's cost against its physics floor (issue: performance at scale).
+
+    python experiments/bench_sweep.py --config configs/robustness.yaml --out runs/bench_sweep.json
+    python experiments/bench_sweep.py --host-devices 2 ...   # the trial axis sharded over 2 CPU devices
+
+Measures, in one process unless noted:
+* compile time of the batched rollout, cold (fresh persistent cache, in a subprocess) and warm (a
+  second subprocess on the same cache);
+* run time of the study after compilation, total physics steps (useful: steps of active trials;
+  executed: every trial steps every chunk until all are done), peak memory (max RSS);
+* the physics floor: native ``mujoco.rollout`` with 2 threads stepping the same number of useful
+  physics steps at the same timestep, with square-wave controls;
+* the same controller trial by trial (a batch of 1, looped over ``--loop-trials`` trials,
+  extrapolated to the study);
+* the same study at ``--big`` trials (per-trial cost and peak memory).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+if "--host-devices" in sys.argv:  # XLA fixes the CPU device count at start-up
+    n_dev = sys.argv[sys.argv.index("--host-devices") + 1]
+    os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={n_dev}"
+
+import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import json  # noqa: E402
+import resource  # noqa: E402
+import subprocess  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+from mujoco import rollout as mj_rollout  # noqa: E402
+
+from kmfdq import arm, compile_cache, config, primitives, sweep  # noqa: E402
+
+COMPILE_SNIPPET = """
+import json, sys, time
+sys.path.insert(0, {root!r})
+from kmfdq import compile_cache, config, sweep
+import jax, jax.numpy as jnp
+compile_cache.enable({cache!r})
+cfg = config.load({cfg!r})
+t0 = time.perf_counter()
+ro = sweep.make_rollout(cfg.arm, cfg.primitive, cfg.controller, cfg.run.chunk)
+trials = sweep.sample_trials(cfg, jnp.arange(cfg.trials.n))
+models = ro.models(trials.link_lengths, trials.link_masses)
+targets = ro.fk(models, trials.q_target)
+carry = ro.start(models, trials.q_start, trials.key)
+t1 = time.perf_counter()
+ro.run_chunk.lower(models, targets, carry, cfg.trials.budget).compile()
+t2 = time.perf_counter()
+print(json.dumps(dict(setup_s=t1 - t0, chunk_compile_s=t2 - t1, total_s=t2 - t0)))
+"""
+
+
+def compile_times(cfg_path: str) -> dict:
+    """Cold and warm-cache compile times, each in a fresh process on one fresh cache directory."""
+    with tempfile.TemporaryDirectory() as cache:
+        code = COMPILE_SNIPPET.format(root=str(ROOT), cache=cache, cfg=str(cfg_path))
+        out = {}
+        for name in ("cold", "warm"):
+            p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+            out[name] = json.loads(p.stdout.strip().splitlines()[-1])
+        return out
+
+
+def max_rss_gib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+
+
+def timed_run(cfg, first: int = 0) -> tuple[float, dict]:
+    t = time.perf_counter()
+    r = sweep.run(cfg, first=first)
+    return time.perf_counter() - t, r
+
+
+def physics_floor(cfg, n_physics: int, threads: int = 2) -> dict:
+    """Native MuJoCo stepping n_physics steps (B = trials, square-wave controls) with mujoco.rollout."""
+    params = sweep.arm_params(cfg.arm)
+    prim = sweep.primitive(cfg.primitive)
+    mj_model, _ = arm.build(params)
+    factor, _ = primitives.schedule(prim, params.timestep)
+    b = cfg.trials.n
+    nstep = max(1, n_physics // b)
+    rng = np.random.default_rng(0)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    data = mujoco.MjData(mj_model)
+    state0 = np.zeros((b, mujoco.mj_stateSize(mj_model, spec)))
+    for i in range(b):
+        mujoco.mj_resetData(mj_model, data)
+        data.qpos[:] = rng.uniform(-np.pi, np.pi, 3)
+        mujoco.mj_getState(mj_model, data, state0[i], spec)
+    wave = np.resize(factor, nstep)
+    control = wave[None, :, None] * rng.uniform(-3, 3, (b, 1, 3))
+    datas = [mujoco.MjData(mj_model) for _ in range(threads)]
+    best = float("inf")
+    with mj_rollout.Rollout(nthread=threads) as pool:
+        for _ in range(3):
+            t = time.perf_counter()
+            pool.rollout(mj_model, datas, state0, control)
+            best = min(best, time.perf_counter() - t)
+    return dict(seconds=best, physics_steps=b * nstep, threads=threads)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--config", default=str(ROOT / "configs" / "robustness.yaml"))
+    ap.add_argument("--out", default=None, help="JSON file for the results")
+    ap.add_argument("--loop-trials", type=int, default=5)
+    ap.add_argument("--big", type=int, default=1000, help="trials of the scaled-up study (0: skip)")
+    ap.add_argument("--host-devices", type=int, default=1)
+    ap.add_argument("--skip-compile", action="store_true", help="skip the cold/warm compile subprocesses")
+    args = ap.parse_args()
+
+    cfg = config.load(args.config)
+    compile_cache.enable()
+    res: dict = dict(devices=[str(d) for d in jax.devices()], config=args.config, trials=cfg.trials.n)
+    if not args.skip_compile:
+        res["compile"] = compile_times(args.config)
+
+    spp = sum(primitives.n_steps(sweep.primitive(cfg.primitive), cfg.arm.timestep))
+    first_s, _ = timed_run(cfg)  # compiles (or loads from the cache) and runs
+    run_s, r = timed_run(cfg)
+    useful = int(r["steps"].sum()) * spp
+    executed = r["dist_trace"].shape[1] * cfg.trials.n * spp
+    res["batched"] = dict(first_call_s=first_s, run_s=run_s, physics_steps_useful=useful,
+                          physics_steps_executed=executed, max_rss_gib=max_rss_gib(),
+                          success_rate=sweep.metrics(cfg, r)["success_rate"])
+    floor = physics_floor(cfg, useful)
+    res["floor"] = floor
+    res["ratio_run_over_floor"] = run_s / (floor["seconds"] * useful / floor["physics_steps"])
+
+    one = dataclasses.replace(cfg, trials=dataclasses.replace(cfg.trials, n=1))
+    timed_run(one)  # compile the batch-of-1 program
+    loop = [timed_run(one, first=i)[0] for i in range(args.loop_trials)]
+    res["trial_by_trial"] = dict(trials=args.loop_trials, mean_s=float(np.mean(loop)),
+                                 extrapolated_s=float(np.mean(loop)) * cfg.trials.n)
+    res["speedup_batched_over_loop"] = res["trial_by_trial"]["extrapolated_s"] / run_s
+
+    if args.big:
+        big = dataclasses.replace(cfg, trials=dataclasses.replace(cfg.trials, n=args.big))
+        big_first, _ = timed_run(big)
+        big_s, rb = timed_run(big)
+        res["big"] = dict(trials=args.big, first_call_s=big_first, run_s=big_s,
+                          per_trial_ms=1000 * big_s / args.big, per_trial_ms_at_n=1000 * run_s / cfg.trials.n,
+                          max_rss_gib=max_rss_gib(), success_rate=sweep.metrics(big, rb)["success_rate"])
+
+    print(json.dumps(res, indent=2))
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(res, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
