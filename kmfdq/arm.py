@@ -33,6 +33,7 @@ __all__ = [
     "observe",
     "fk",
     "dh_fk",
+    "dh_fk_matrix",
 ]
 
 ALPHA = (0.0, math.pi / 2, 0.0)
@@ -193,8 +194,9 @@ def instances(model: mjx.Model, link_lengths, link_masses) -> tuple[mjx.Model, m
     """Batched model for B arms (link_lengths, link_masses (B,3)) plus its vmap in_axes; only INSTANCE_FIELDS vary.
 
     The base model's other fields (joint axes, damping, actuators, options) are shared.  Fields that
-    MuJoCo derives at compile time for constraints only (body/dof_invweight0, dof_M0, stat) and the
-    capsules' visual geometry are not replaced: they do not enter the dynamics of this constraint-free arm.
+    MuJoCo derives at compile time for constraints or muscles only (body/dof_invweight0, dof_M0,
+    actuator_acc0, stat) and the capsules' geometry (geom_pos/size/rbound/aabb: contacts are off) are
+    not replaced: they do not enter the dynamics of this constraint-free arm.
     """
     lengths = jnp.asarray(link_lengths, model.body_pos.dtype)
     masses = jnp.asarray(link_masses, model.body_mass.dtype)
