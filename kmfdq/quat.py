@@ -234,7 +234,14 @@ def from_euler_xyz(e: Array) -> Array:
 def to_euler_xyz(q: Array) -> Array:
     """Euler angles (e1, e2, e3), e2 ∈ [−π/2, π/2], with R = Rx(e1)·Ry(e2)·Rz(e3)."""
     m = to_matrix(q)
-    e1 = jnp.arctan2(-m[..., 1, 2], m[..., 2, 2])
-    e2 = jnp.arctan2(m[..., 0, 2], _safe_norm(jnp.stack([m[..., 1, 2], m[..., 2, 2]], -1)))
-    e3 = jnp.arctan2(-m[..., 0, 1], m[..., 0, 0])
+    m12, m22 = m[..., 1, 2], m[..., 2, 2]
+    # At gimbal lock (e2 = ±π/2, m12 = m22 = 0) e1 is arbitrary: take 0 there (with a safe
+    # atan2, so gradients stay finite), elsewhere atan2(−m12, m22).
+    ok = m12 * m12 + m22 * m22 > _eps(m) ** 2
+    e1 = jnp.where(ok, jnp.arctan2(jnp.where(ok, -m12, 0), jnp.where(ok, m22, 1)), 0)
+    e2 = jnp.arctan2(m[..., 0, 2], _safe_norm(jnp.stack([m12, m22], -1)))
+    # e3 from Rx(e1)ᵀR = Ry(e2)Rz(e3), whose row 1 is (sin e3, cos e3, 0): consistent with the e1
+    # actually chosen, so the angles reproduce R even at (and near) gimbal lock.
+    c1, s1 = jnp.cos(e1), jnp.sin(e1)
+    e3 = jnp.arctan2(c1 * m[..., 1, 0] + s1 * m[..., 2, 0], c1 * m[..., 1, 1] + s1 * m[..., 2, 1])
     return jnp.stack([e1, e2, e3], axis=-1)
