@@ -1,0 +1,71 @@
+"""Shared pytest setup for kmfdq: compilation cache, hypothesis profiles, a metrics summary.
+
+Kept generic on purpose (the DQ algebra, MJX arm and regression tests all share it):
+
+* JAX's persistent compilation cache, so a second test session skips most XLA compiles. The folder
+  is ``$JAX_COMPILATION_CACHE_DIR`` when set, else ``<repo>/.jax_cache`` (git-ignored).
+* Hypothesis profiles ``default`` (moderate), ``ci`` (more examples, derandomised) and ``dev``
+  (few examples), picked with ``$HYPOTHESIS_PROFILE``. All have ``deadline=None``: the first call
+  of a jitted function compiles, which would otherwise trip hypothesis' per-example deadline.
+* A session-wide ``record_metric`` fixture: tests report measured numbers (largest oracle errors,
+  timings, ...) with a bound, and pytest prints one summary table at the end of the run, with or
+  without ``-s``.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+# The tests import the in-tree package even when it is not pip-installed.
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
+from hypothesis import HealthCheck, settings  # noqa: E402
+
+_cache_dir = os.environ.get("JAX_COMPILATION_CACHE_DIR") or str(REPO / ".jax_cache")
+jax.config.update("jax_compilation_cache_dir", _cache_dir)
+# Cache every program: the test suite is many small compiles, each well under a second.
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+_common = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow])
+settings.register_profile("default", max_examples=60, **_common)
+settings.register_profile("ci", max_examples=200, derandomize=True, print_blob=True, **_common)
+settings.register_profile("dev", max_examples=15, **_common)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
+
+
+# name -> (value, bound, comparison, note); the worst value per name is kept.
+_METRICS: dict[str, tuple[float, float | None, str, str]] = {}
+
+
+def _record(name: str, value: float, bound: float | None = None, *, worse: str = "max", note: str = "") -> float:
+    """Record ``value`` under ``name``; with ``worse="max"`` the largest value seen is kept."""
+    value = float(value)
+    old = _METRICS.get(name)
+    if old is None or (value > old[0] if worse == "max" else value < old[0]):
+        _METRICS[name] = (value, bound, worse, note)
+    return value
+
+
+@pytest.fixture(scope="session")
+def record_metric():
+    """``record_metric(name, value, bound=None, worse="max", note="")``: report a number in the summary."""
+    return _record
+
+
+def pytest_terminal_summary(terminalreporter):
+    if not _METRICS:
+        return
+    x64 = bool(jax.config.jax_enable_x64)
+    terminalreporter.section(f"recorded metrics (ambient x64={x64})")
+    width = max(len(k) for k in _METRICS)
+    for name in sorted(_METRICS):
+        value, bound, worse, note = _METRICS[name]
+        lim = "" if bound is None else f"  ({'<=' if worse == 'max' else '>='} {bound:.1e})"
+        terminalreporter.write_line(f"{name:<{width}}  {value:.3e}{lim}{'  ' + note if note else ''}")
