@@ -22,11 +22,11 @@ primitive:
 controller:
   k: 4
   sigma: 0.01
-  step_cap: 0.05
+  step_cap: 0.1
   memory: 576                   # ≥ initial_explore + 4·(budget + reexplore_max)
   initial_explore: 8
   explore_torque: 1.0
   reexplore_count: 2
   reexplore_max: 40
-  surprise_ratio: 0.5
+  surprise_ratio: 2.0
   surprise_min: 0.005

@@ -25,13 +25,13 @@ primitive:
 controller:
   k: 4
   sigma: 0.01                 # termination accuracy on DQdist
-  step_cap: 0.05              # ScLERP sub-goal at most this DQdist from the current pose
+  step_cap: 0.1                # ScLERP sub-goal at most this DQdist away (the sequential reference used 0.05)
   memory: 160
   initial_explore: 8
   explore_torque: 1.0         # exploratory torques uniform in ±1 N·m
   reexplore_count: 2
   reexplore_max: 40
-  surprise_ratio: 0.5         # re-explore when dist(anticipated, achieved) > ratio·|anticipated|
+  surprise_ratio: 2.0         # re-explore when dist(anticipated, achieved) > ratio·|anticipated| (reference: 0.5)
   surprise_min: 0.005         # ... and > this
   regression:
     max_iter: 100

@@ -85,13 +85,13 @@ class ControllerConfig:
 
     k: int = 4
     sigma: float = 0.01
-    step_cap: float = 0.05
+    step_cap: float = 0.1
     memory: int = 256
     initial_explore: int = 8
     explore_torque: float = 1.0
     reexplore_count: int = 2
     reexplore_max: int = 40
-    surprise_ratio: float = 0.5
+    surprise_ratio: float = 2.0
     surprise_min: float = 0.005
     regression: RegressionConfig = RegressionConfig()
 

@@ -33,7 +33,7 @@ def run(cfg: PolygonConfig) -> dict:
     key = jax.random.split(jax.random.key(cfg.seed), 1)
     carry = ro.start(models, q0, key)
     start_pose = np.asarray(carry.pose[0])
-    fresh = carry.stats
+    fresh = jax.tree.map(np.asarray, carry.stats)  # a host copy: run_chunk donates its carry
     segments = []
     for target in target_poses(cfg):
         targets = target[None]

@@ -113,3 +113,31 @@ def test_nan_trial_is_marked_and_leaves_others_untouched(tiny_run):
         np.testing.assert_array_equal(r_good[key][~poisoned], r_bad[key][~poisoned], err_msg=key)
     m = sweep.metrics(cfg, r_bad)
     assert m["failures"]["nan"] == int(poisoned.sum())
+
+
+SHARDED = """
+import json, sys
+sys.path.insert(0, {root!r})
+import jax
+from kmfdq import config, sweep
+assert len(jax.devices()) == 2, jax.devices()
+r = sweep.run(config.from_dict(config.SweepConfig, json.loads({cfg!r})))
+print(json.dumps({{k: r[k].tolist() for k in ("steps", "reason", "final_pose")}}))
+"""
+
+
+def test_sharded_over_two_devices_gives_the_same_results(tiny_run):
+    import os
+    import subprocess
+
+    import jax
+
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+           "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir}
+    code = SHARDED.format(root=str(ROOT), cfg=json.dumps(TINY))
+    p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr[-3000:]
+    two = json.loads(p.stdout.strip().splitlines()[-1])
+    np.testing.assert_array_equal(two["steps"], tiny_run["steps"])
+    np.testing.assert_array_equal(two["reason"], tiny_run["reason"])
+    np.testing.assert_allclose(two["final_pose"], tiny_run["final_pose"], atol=1e-6)
