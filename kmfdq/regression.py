@@ -1,0 +1,412 @@
+"""Dual-quaternion regression (eqs. 16–17, 23): the weights w with DQLC(Ψ, w) closest to a target.
+
+``dqreg(q_d, Q)`` solves ``min_w DQdist(q_d, DQLC(Q, w))`` for one problem, under ``jit``, ``vmap``
+and ``grad``. The controller (Section 4) calls it with the k nearest observed displacements Ψ = Q and
+a sub-goal displacement q_d, then sends b = A·w (eq. 22), so it vmaps ``dqreg`` over trials.
+
+Design
+------
+Objective. We minimise dist² (:func:`kmfdq.dq.dist_sq`) rather than dist: the minimiser is the same
+(dist ≥ 0 and squaring is monotone), but dist² is smooth at a zero residual where dist has a kink, so
+quasi-Newton steps and the stopping tests behave alike on reachable and unreachable targets. The
+returned ``residual`` is dist itself (eq. 16), computed with :func:`kmfdq.dq.lc`.
+
+Initial guess. Near the identity, lc(Q, w) ≈ exp(Σ wᵢ·log qᵢ) (first order in BCH) and
+dist² ≈ |ω/2|² + |t/2|² for the relative rotation vector ω and translation t (2 − 2cos(θ/2) ≈ θ²/4),
+so to second order the squared error is the plain Euclidean norm in the 6 tangent coordinates
+(ω/2, t/2): no reweighting is needed. We use the rotation half of the screw log (ω/2 = vec ln r) and
+t/2 itself rather than the dual half u/2 of :func:`kmfdq.dq.log`: lc's translation Σ wᵢtᵢ (eq. 13) and
+dist's translation term |Δt|²/4 are *exactly* linear/quadratic in w, whereas u differs from t by
+O(θ·|t|) screw terms, so the (ω/2, t/2) model is exact in translation and only approximates the
+rotation product (``experiments/bench_regression.py`` measures both). The least-squares problem
+Ψw ≈ y gets a tiny ridge term (1e-7·tr ΨᵀΨ/k), so repeated or identity observations (rank-deficient
+Ψ) still give a finite guess.
+
+Solver. ``optax.lbfgs`` (``scale_by_lbfgs`` + zoom line search) inside one bounded
+``lax.while_loop``, in preconditioned coordinates w = w_start + P·z with P = (2ΨᵀΨ)^(-1/2) (the tangent
+model's Hessian; eigenvalues clamped at 1e-5·max in float32, 1e-9·max in float64). In z the Hessian
+is ≈ I: the first L-BFGS step is a Newton step from the guess, the line search nearly always accepts
+the unit step, and most problems converge in 1–5 iterations. The value and gradient at the current
+point are recycled from the line search, as ``optax.value_and_grad_from_state`` does; we keep them in
+the loop state ourselves because under ``vmap`` that helper's ``lax.cond`` fallback becomes a select
+that evaluates the objective once more per iteration. Stopping is dtype-aware and aims at a true
+minimum, not an early stop. The round-off level of the objective value F is
+``noise = tol·(F + √F·s)`` with s = 1 + |t_d| and tol = 4·eps (the √F term is the size of the
+rounding in F near a small residual). The loop stops when the decrease still available, estimated by
+½|∇_z F|², is below noise; after two iterations in a row that lower F by less than noise; when
+F ≤ (eps·s)² (a zero residual, reached); or at ``max_iter``. A line search that would step uphill is
+undone (and L-BFGS restarted), so w never gets worse. Under ``vmap`` the loop runs until the slowest
+problem stops; stopped problems get a zero search direction so their line search ends at once.
+
+Torque bounds. Optional ``|A·w|_j ≤ τ_max_j`` (A is (n_joints, k); actuators saturate) are handled as
+hard linear constraints by a primal active-set method around the same L-BFGS: the start is the guess
+scaled back into the polytope (w = 0 is always feasible for τ > 0); each step is the L-BFGS direction
+projected onto the face of the working set, cut at the first constraint it would cross (ratio test;
+that constraint then joins the working set); when a face is solved, the constraint with the most
+negative KKT multiplier leaves if releasing it lowers F beyond noise, else the KKT conditions hold
+and the solve ends. Why not a penalty: a quadratic penalty respects the bound only as its weight goes
+to infinity, and an augmented Lagrangian (which we tried first) needs large weights when several
+bounds are active, which in float32 stalls the line search at ~1e-4 violations and hundreds of
+iterations. The active-set iterates are feasible at *every* iteration (also at ``max_iter``): the
+returned w satisfies the bound up to round-off (relative excess ≲ 1e-5 in float32, 1e-14 in float64),
+and the bounded problems converge in about as few iterations as the unbounded ones. The controller can
+still clip b as a safety net.
+
+Gradients. The loop runs on ``stop_gradient`` inputs; w is attached to them by implicit
+differentiation (``lax.custom_root``) of the optimality conditions (∇_w F = 0, or with bounds the
+KKT system ∇F + Nᵀλ = 0, N·w = d on the final working set), solved with a pseudo-inverse so
+rank-deficient Ψ (repeated or identity observations) still gives finite gradients. So ``jax.grad``
+works through w and through the residual (whose gradient at an unconstrained optimum is the partial
+derivative, by the envelope theorem).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+from jax import lax
+from jax.flatten_util import ravel_pytree
+
+from kmfdq import dq, quat
+
+Array = jnp.ndarray
+
+__all__ = ["DQRegResult", "dqreg", "initial_guess", "tangent"]
+
+# Defaults; see the module docstring.
+MAX_ITER = 100
+_PATIENCE = 2
+_RIDGE = 1e-7
+_MEMORY = 8
+_LS_STEPS = 12
+_PRECOND_FLOOR = {4: 1e-5, 8: 1e-9}
+
+
+class DQRegResult(NamedTuple):
+    """Result of :func:`dqreg`; ``w, residual = dqreg(...)[:2]`` unpacks the first two."""
+
+    w: Array  # (k,) weights
+    residual: Array  # () DQdist(q_d, DQLC(Q, w)) (eq. 16)
+    iterations: Array  # () int32, L-BFGS iterations used
+    converged: Array  # () bool, a stopping test fired before max_iter
+
+
+def tangent(x: Array) -> Array:
+    """The 6 tangent coordinates (ω/2, t/2) of a pose, rotation taken in its w ≥ 0 hemisphere."""
+    r = dq.canonical(x)[..., :4]
+    return jnp.concatenate([quat.log(r)[..., 1:], 0.5 * dq.translation(x)], axis=-1)
+
+
+def initial_guess(q_d: Array, Q: Array) -> Array:
+    """Ridge least squares Ψw ≈ y in tangent coordinates (first-order model of lc and dist²)."""
+    psi = jnp.swapaxes(tangent(Q), -1, -2)  # (6, k)
+    y = tangent(q_d)
+    g = psi.T @ psi
+    k = g.shape[-1]
+    eps = jnp.finfo(g.dtype).eps
+    lam = _RIDGE * jnp.trace(g) / k + jnp.finfo(g.dtype).tiny / eps
+    return jnp.linalg.solve(g + lam * jnp.eye(k, dtype=g.dtype), psi.T @ y)
+
+
+def _bound_rows(A: Array, tau: Array) -> tuple[Array, Array, Array]:
+    """Constraints s·(A w)_j ≤ τ_j as unit-normal rows: returns (normals (2n,k), offsets (2n,), bounded)."""
+    n_row = jnp.sqrt(jnp.sum(A * A, axis=-1))
+    safe = jnp.where(n_row > 0, n_row, 1)
+    tau = jnp.broadcast_to(tau, n_row.shape)
+    bounded = jnp.isfinite(tau) & (n_row > 0)
+    normals = A / safe[:, None]
+    offset = jnp.where(bounded, tau, 0) / safe
+    return (jnp.concatenate([normals, -normals]), jnp.concatenate([offset, offset]),
+            jnp.concatenate([bounded, bounded]))
+
+
+def _objective(q_d: Array, Q: Array):
+    """w ↦ dist²(q_d, lc(Q, w)), with lc's per-observation logs ln rᵢ hoisted out of the loop.
+
+    Same operations as ``dq.dist_sq(q_d, dq.lc(Q, w))`` (quat.pow is exp(c·ln q)), evaluated
+    once per line-search step, so the constant logs are taken once per problem.
+    """
+    logs = quat.log(dq.canonical(Q)[..., :4])  # (k, 4), hemisphere as in dq.lc
+    trans = dq.translation(Q)  # (k, 3)
+
+    def f(w):
+        rw = quat.exp(w[:, None] * logs)
+        prod = rw[0]
+        for i in range(1, Q.shape[0]):
+            prod = quat.mul(prod, rw[i])
+        return dq.dist_sq(q_d, dq.from_rt(prod, w @ trans))
+
+    return f
+
+
+def _noise(v: Array, s: Array, tol) -> Array:
+    """Round-off level of the objective value v (see the module docstring)."""
+    v = jnp.abs(v)
+    return tol * (v + jnp.sqrt(v) * s)
+
+
+def _select(pred, a, b):
+    return jax.tree.map(lambda x, y: jnp.where(pred, x, y), a, b)
+
+
+def _setup(q_d, Q, w_start):
+    """The objective in preconditioned coordinates: (L(z), P) with w = w_start + P·z.
+
+    P = (2ΨᵀΨ)^(-1/2) from the tangent model's Hessian, eigenvalues clamped at _PRECOND_FLOOR·max
+    so rank-deficient Ψ stays finite. In z the Hessian is ≈ I, so L-BFGS's first step is a Newton
+    step, its line search accepts unit steps, and ½|∇_z L|² estimates the decrease still available.
+    """
+    dtype = Q.dtype
+    eps, tiny = jnp.finfo(dtype).eps, jnp.finfo(dtype).tiny
+    f = _objective(q_d, Q)
+    psi = tangent(Q)
+    sig, V = jnp.linalg.eigh(2 * psi @ psi.T)
+    sig_max = jnp.maximum(jnp.max(sig), tiny / eps)
+    sig = jnp.maximum(sig, _PRECOND_FLOOR[jnp.dtype(dtype).itemsize] * sig_max)
+    P = (V / jnp.sqrt(sig)) @ V.T
+
+    def L(z):
+        return f(w_start + P @ z)
+
+    return L, P
+
+
+def _solve_free(q_d, Q, w0, max_iter, tol):
+    """Unbounded: optax.lbfgs (zoom line search) in z. Returns (w, iterations, converged)."""
+    dtype = Q.dtype
+    eps = jnp.finfo(dtype).eps
+    s = 1 + jnp.linalg.norm(dq.translation(q_d))
+    f_atol = (eps * s) ** 2
+    L, P = _setup(q_d, Q, w0)
+    opt = optax.lbfgs(memory_size=_MEMORY, linesearch=optax.scale_by_zoom_linesearch(
+        max_linesearch_steps=_LS_STEPS, initial_guess_strategy="one"))
+
+    def fresh(z, value, grad):
+        """A restarted L-BFGS state that already holds the objective's value and gradient at z."""
+        return optax.tree.set(opt.init(z), value=value, grad=grad)
+
+    class Carry(NamedTuple):
+        z: Array
+        state: optax.OptState  # holds the value and gradient of L at z
+        it: Array
+        stall: Array
+        done: Array
+
+    def cond(c):
+        return ~c.done & (c.it < max_iter)
+
+    def body(c):
+        # The value and gradient at z come from the previous line search (or the restart), as
+        # optax.value_and_grad_from_state would fetch them; we carry them ourselves because under
+        # vmap that helper's fallback lax.cond turns into a select that always re-evaluates L.
+        value = optax.tree.get(c.state, "value")
+        grad = optax.tree.get(c.state, "grad")
+        # Under vmap the body also runs (masked) for problems that already stopped; a zero
+        # direction makes their line search end after one trial instead of failing for
+        # _LS_STEPS steps at a converged point, which would hold up the whole batch.
+        grad_in = jnp.where(cond(c), grad, 0)
+        updates, state = opt.update(grad_in, c.state, c.z, value=value, grad=grad_in, value_fn=L)
+        z_new = optax.apply_updates(c.z, updates)
+        v_new = optax.tree.get(state, "value")
+        g_new = optax.tree.get(state, "grad")
+        improved = jnp.isfinite(v_new) & jnp.all(jnp.isfinite(z_new)) & (v_new <= value)
+        # A failed line search may step uphill; then restart L-BFGS from the current point.
+        z_new = jnp.where(improved, z_new, c.z)
+        v = jnp.where(improved, v_new, value)
+        g = jnp.where(improved, g_new, grad)
+        state = _select(improved, state, fresh(c.z, value, grad))
+        noise = _noise(v, s, tol)
+        progress = improved & (value - v_new > noise)
+        stall = jnp.where(progress, 0, c.stall + 1)
+        done = (stall >= _PATIENCE) | (0.5 * jnp.sum(g * g) <= noise) | (v <= f_atol)
+        return Carry(z_new, state, c.it + 1, stall, done)
+
+    z0 = jnp.zeros_like(w0)
+    v0, g0 = jax.value_and_grad(L)(z0)
+    zero = jnp.zeros((), jnp.int32)
+    out = lax.while_loop(cond, body, Carry(z0, fresh(z0, v0, g0), zero, zero, jnp.asarray(False)))
+    return w0 + P @ out.z, out.it, out.done
+
+
+def _solve_bounded(q_d, Q, rows, w0, max_iter, tol):
+    """|A·w| ≤ τ: a primal active-set method around L-BFGS (see the module docstring).
+
+    Returns (w, multipliers in w units (2n,), working set (2n,) bool, iterations, converged).
+    """
+    dtype = Q.dtype
+    eps = jnp.finfo(dtype).eps
+    k = Q.shape[0]
+    s = 1 + jnp.linalg.norm(dq.translation(q_d))
+    normals, offset, bounded = rows
+
+    # A feasible start: the guess pulled back towards 0 (always feasible, τ > 0) onto the polytope.
+    rate0 = normals @ w0
+    hit0 = bounded & (rate0 > offset)
+    t0 = jnp.min(jnp.where(hit0, offset / jnp.where(hit0, rate0, 1), 1))
+    w_start = t0 * w0
+    L, P = _setup(q_d, Q, w_start)
+
+    # Constraints in z as unit normals and distances: c_z(z) = n_z·z − d_z ≤ 0.
+    nP = normals @ P
+    con_scale = jnp.sqrt(jnp.sum(nP * nP, axis=-1))
+    con_scale = jnp.where(con_scale > 0, con_scale, 1)
+    n_z = nP / con_scale[:, None]
+    d_z = jnp.where(bounded, (offset - normals @ w_start) / con_scale, jnp.inf)
+    onehot = jnp.eye(n_z.shape[0], dtype=bool)
+
+    def face(W):
+        """(projector onto the face of working set W, multipliers λ(g) = −(NNᵀ)⁺N·g on W)."""
+        N = jnp.where(W[:, None], n_z, 0)
+        Gp = jnp.linalg.pinv(N @ N.T, hermitian=True)
+        proj = jnp.eye(k, dtype=dtype) - N.T @ Gp @ N
+        return proj, lambda g: jnp.where(W, -(Gp @ (N @ g)), 0)
+
+    precond = optax.scale_by_lbfgs(memory_size=_MEMORY)
+    # Steps are capped at the ratio-test length, so the line search never leaves the polytope.
+    ls = optax.scale_by_zoom_linesearch(max_linesearch_steps=_LS_STEPS, max_learning_rate=1.0,
+                                        initial_guess_strategy="one")
+
+    class Carry(NamedTuple):
+        z: Array
+        pstate: optax.OptState  # L-BFGS memory (restarted whenever the working set changes)
+        lstate: optax.OptState  # line-search state: holds the value and gradient of L at z
+        W: Array  # working set: constraints held at equality
+        lam: Array
+        it: Array
+        stall: Array
+        done: Array
+
+    def cond(c):
+        return ~c.done & (c.it < max_iter)
+
+    def body(c):
+        value = optax.tree.get(c.lstate, "value")
+        grad = optax.tree.get(c.lstate, "grad")
+        proj, _ = face(c.W)
+        g_face = jnp.where(cond(c), proj @ grad, 0)  # zero for stopped problems, as in _solve_free
+        pre, pstate = precond.update(g_face, c.pstate, c.z)
+        d = -(proj @ pre)
+        # Ratio test: the longest step along d that keeps every other constraint satisfied.
+        rate = n_z @ d
+        slack = jnp.maximum(d_z - n_z @ c.z, 0)
+        # (A rate at round-off level is a constraint parallel to the face, e.g. −n for n in W.)
+        free = bounded & ~c.W & (rate > 8 * eps * jnp.linalg.norm(d))
+        alpha = jnp.where(free, slack / jnp.where(free, rate, 1), jnp.inf)
+        j_block = jnp.argmin(alpha)
+        a_max = alpha[j_block]
+        step = d * jnp.minimum(1, a_max)
+        updates, lstate = ls.update(step, c.lstate, c.z, value=value, grad=grad, value_fn=L)
+        z_new = c.z + updates
+        v_new = optax.tree.get(lstate, "value")
+        improved = jnp.isfinite(v_new) & jnp.all(jnp.isfinite(z_new)) & (v_new <= value)
+        eta = optax.tree.get(lstate, "learning_rate")
+        # A constraint blocks if the step went all the way to it, or if it is within round-off
+        # of z already (then the step is too short to change L measurably).
+        at_it = a_max * jnp.linalg.norm(d) <= 8 * eps * (1 + jnp.linalg.norm(c.z))
+        hit = (a_max <= 1) & ((improved & (eta >= 1 - 1e-3)) | at_it)
+        z_new = jnp.where(improved, z_new, c.z)
+        lstate = _select(improved, lstate, c.lstate)
+        v = jnp.where(improved, v_new, value)
+        g = optax.tree.get(lstate, "grad")
+
+        # A blocking constraint joins the working set; at the end of a face's solve, the constraint
+        # with the most negative multiplier leaves it if releasing it would lower L beyond noise.
+        W = c.W | (hit & onehot[j_block])
+        noise = _noise(v, s, tol)
+        progress = improved & (value - v_new > noise)
+        stall = jnp.where(progress | hit, 0, c.stall + 1)
+        proj, lam_fn = face(W)
+        g_face = proj @ g
+        face_done = ~hit & ((stall >= _PATIENCE) | (0.5 * jnp.sum(g_face * g_face) <= noise))
+        lam = lam_fn(g)
+        j_drop = jnp.argmin(jnp.where(W, lam, jnp.inf))
+        lam_min = lam[j_drop]
+        drop = face_done & W[j_drop] & (lam_min < 0) & (0.5 * lam_min**2 > noise)
+        W = W & ~(drop & onehot[j_drop])
+        pstate = _select(hit | drop | ~improved, precond.init(z_new), pstate)
+        return Carry(z_new, pstate, lstate, W, lam, c.it + 1, jnp.where(hit | drop, 0, stall),
+                     face_done & ~drop)
+
+    z0 = jnp.zeros_like(w0)
+    v0, g0 = jax.value_and_grad(L)(z0)
+    # Constraints the start lies on (within round-off) form the first working set.
+    W0 = bounded & (offset - normals @ w_start <= 8 * eps * (offset + jnp.max(jnp.abs(w_start))))
+    zero = jnp.zeros((), jnp.int32)
+    init = Carry(z0, precond.init(z0), optax.tree.set(ls.init(z0), value=v0, grad=g0), W0,
+                 jnp.zeros_like(d_z), zero, zero, jnp.asarray(False))
+    out = lax.while_loop(cond, body, init)
+    w = w_start + P @ out.z
+    return w, out.lam / con_scale, out.W, out.it, out.done
+
+
+def _pinv_solve(g, y):
+    """Solve the linearised optimality system g(x) = y with a pseudo-inverse (any pytree x)."""
+    flat, unravel = ravel_pytree(y)
+    basis = jnp.eye(flat.shape[0], dtype=flat.dtype)
+    J = jax.vmap(lambda e: ravel_pytree(g(unravel(e)))[0])(basis).T
+    return unravel(jnp.linalg.pinv(J) @ flat)
+
+
+def dqreg(q_d: Array, Q: Array, A: Array | None = None, tau_max: Array | None = None, *,
+          max_iter: int = MAX_ITER, tol: float | None = None) -> DQRegResult:
+    """DQreg(q_d, Q) = argmin_w DQdist(q_d, DQLC(Q, w)) (eqs. 16–17, 23), optionally with |A·w| ≤ τ.
+
+    Args:
+      q_d: (8,) desired displacement (a unit dual quaternion).
+      Q: (k, 8) observed displacements Ψ (eq. 20), unit dual quaternions (either sign).
+      A: (n_joints, k) actuation matrix (eq. 21); only used with ``tau_max``.
+      tau_max: bound on the combined torque, |(A·w)_j| ≤ tau_max_j: a scalar or (n_joints,), entries
+        ≥ 0 (``inf`` leaves a joint unbounded). ``None``: no bound.
+      max_iter: bound on the L-BFGS iterations (line-search steps not counted).
+      tol: relative tolerance of the stopping tests (the ``tol`` of ``noise`` in the module
+        docstring); default, and floor, 4·eps of the dtype (so 1e-10 means 4.8e-7 in float32).
+
+    Returns:
+      :class:`DQRegResult` ``(w (k,), residual (), iterations (), converged ())``: use
+      ``w, residual = dqreg(...)[:2]`` or the field names. ``converged`` is False only when
+      ``max_iter`` ran out (w is then the best iterate, and feasible). One problem per call:
+      ``jax.vmap`` it for batches (over any of q_d, Q, A, tau_max). The dtype is that of Q (float32
+      by default, float64 under ``JAX_ENABLE_X64``); gradients flow to q_d, Q, A and tau_max by
+      implicit differentiation.
+    """
+    Q = jnp.asarray(Q)
+    if not jnp.issubdtype(Q.dtype, jnp.floating):
+        Q = Q.astype(jnp.zeros(()).dtype)
+    dtype = Q.dtype
+    q_d = jnp.asarray(q_d, dtype)
+    eps = float(jnp.finfo(dtype).eps)
+    # A tolerance below the dtype's round-off cannot be tested; it is raised to 4·eps.
+    tol = 4 * eps if tol is None else jnp.maximum(jnp.asarray(tol, dtype), 4 * eps)
+
+    rows = None
+    if tau_max is not None:
+        if A is None:
+            raise ValueError("tau_max needs the actuation matrix A")
+        rows = _bound_rows(jnp.asarray(A, dtype), jnp.asarray(tau_max, dtype))
+
+    sg = lax.stop_gradient
+    w0 = initial_guess(sg(q_d), sg(Q))
+
+    def grad_f(w):
+        return jax.grad(lambda w: dq.dist_sq(q_d, dq.lc(Q, w)))(w)
+
+    if rows is None:
+        w_star, it, conv = _solve_free(sg(q_d), sg(Q), w0, max_iter, tol)
+        w = lax.custom_root(grad_f, w_star, lambda _, x: x, _pinv_solve)
+    else:
+        w_star, lam, W, it, conv = _solve_bounded(sg(q_d), sg(Q), jax.tree.map(sg, rows), w0,
+                                                  max_iter, tol)
+        normals, offset, _ = rows
+
+        def kkt(x):
+            """∇f + Nᵀλ = 0 and equality on the working set W (λ = 0 off it)."""
+            w, lam = x
+            lam = jnp.where(W, lam, 0)
+            return grad_f(w) + normals.T @ lam, jnp.where(W, normals @ w - offset, x[1])
+
+        w, _ = lax.custom_root(kkt, (w_star, jnp.where(W, lam, 0)), lambda _, x: x, _pinv_solve)
+    residual = dq.dist(q_d, dq.lc(Q, w))
+    return DQRegResult(w, residual, it, conv)
