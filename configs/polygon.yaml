@@ -23,6 +23,7 @@ controller:
   k: 4
   sigma: 0.01
   step_cap: 0.1
+  final_cap: 0.03              # the last step starts at most this far from the target (beyond the paper)
   memory: 576                   # ≥ initial_explore + 4·(budget + reexplore_max)
   initial_explore: 8
   explore_torque: 1.0

@@ -26,6 +26,7 @@ controller:
   k: 4
   sigma: 0.01                 # termination accuracy on DQdist
   step_cap: 0.1                # ScLERP sub-goal at most this DQdist away (the sequential reference used 0.05)
+  final_cap: 0.03              # the last step starts at most this far from the target (beyond the paper)
   memory: 160
   initial_explore: 8
   explore_torque: 1.0         # exploratory torques uniform in ±1 N·m

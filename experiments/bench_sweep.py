@@ -43,6 +43,7 @@ import numpy as np  # noqa: E402
 from mujoco import rollout as mj_rollout  # noqa: E402
 
 from kmfdq import arm, compile_cache, config, primitives, sweep  # noqa: E402
+from kmfdq.controller import Controller, kmfdq  # noqa: E402
 
 COMPILE_SNIPPET = """
 import json, sys, time
@@ -79,10 +80,21 @@ def max_rss_gib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
 
 
-def timed_run(cfg, first: int = 0) -> tuple[float, dict]:
+def timed_run(cfg, first: int = 0, controller=None) -> tuple[float, dict]:
     t = time.perf_counter()
-    r = sweep.run(cfg, first=first)
+    r = sweep.run(cfg, first=first, controller=controller)
     return time.perf_counter() - t, r
+
+
+def physics_only(cfg) -> Controller:
+    """The KMF-DQ controller's state and memory, but decide() sends a fixed torque and skips DQreg:
+    the same rollout without the controller's own cost (the profile's physics share)."""
+    ctrl = kmfdq(cfg.controller, n_joints=3, tau_max=cfg.arm.torque_limit)
+
+    def decide(state, pose, target):
+        return jnp.full((3,), 0.5, pose.dtype), state._replace(exploring=jnp.zeros((), bool))
+
+    return Controller(ctrl.init, decide, ctrl.record)
 
 
 def physics_floor(cfg, n_physics: int, threads: int = 2) -> dict:
@@ -137,9 +149,20 @@ def main() -> None:
     res["batched"] = dict(first_call_s=first_s, run_s=run_s, physics_steps_useful=useful,
                           physics_steps_executed=executed, max_rss_gib=max_rss_gib(),
                           success_rate=sweep.metrics(cfg, r)["success_rate"])
+    # Profile: the same number of chunks with the controller's decide() replaced by a constant.
+    phys = physics_only(cfg)
+    h = sweep.horizon(cfg)
+    fixed = dataclasses.replace(cfg, trials=dataclasses.replace(cfg.trials, budget=h))
+    timed_run(fixed, controller=phys)
+    phys_s, rp = timed_run(fixed, controller=phys)
+    phys_chunks = rp["dist_trace"].shape[1]
+    res["profile"] = dict(physics_only_s=phys_s, physics_only_steps_executed=phys_chunks * cfg.trials.n * spp,
+                          physics_share_of_run=phys_s * (executed / (phys_chunks * cfg.trials.n * spp)) / run_s)
     floor = physics_floor(cfg, useful)
     res["floor"] = floor
-    res["ratio_run_over_floor"] = run_s / (floor["seconds"] * useful / floor["physics_steps"])
+    rate = floor["physics_steps"] / floor["seconds"]
+    res["ratio_run_over_floor_useful"] = run_s / (useful / rate)
+    res["ratio_run_over_floor_executed"] = run_s / (executed / rate)
 
     one = dataclasses.replace(cfg, trials=dataclasses.replace(cfg.trials, n=1))
     timed_run(one)  # compile the batch-of-1 program

@@ -86,6 +86,7 @@ class ControllerConfig:
     k: int = 4
     sigma: float = 0.01
     step_cap: float = 0.1
+    final_cap: float = 0.03
     memory: int = 256
     initial_explore: int = 8
     explore_torque: float = 1.0
@@ -101,6 +102,7 @@ class ControllerConfig:
         _check(self.k <= self.memory, f"{key}.k", f"k ≤ controller.memory ({self.memory})")
         _check(self.sigma > 0, f"{key}.sigma", "a termination accuracy σ > 0")
         _check(self.step_cap > 0, f"{key}.step_cap", "a ScLERP step cap > 0")
+        _check(0 <= self.final_cap <= self.step_cap, f"{key}.final_cap", "a last-step cap in [0, step_cap]")
         _check(self.initial_explore >= self.k, f"{key}.initial_explore",
                f"at least k = {self.k} initial exploratory primitives, so k neighbours exist")
         _check(self.initial_explore <= self.memory, f"{key}.initial_explore", "no more than controller.memory")

@@ -58,10 +58,16 @@ class Controller(NamedTuple):
     record: Callable[..., State]
 
 
-def subgoal(pose: Array, target: Array, step_cap: float) -> Array:
-    """The intermediate target: ScLERP from pose toward target, at most ``step_cap`` away (eq. 8)."""
+def subgoal(pose: Array, target: Array, step_cap: float, final_cap: float = 0.0) -> Array:
+    """The intermediate target: ScLERP from pose toward target (eq. 8), at most ``step_cap`` away.
+
+    With ``final_cap`` > 0 the approach ends in a short step: from within ``step_cap + final_cap``
+    of the target the sub-goal stops ``final_cap`` short of it, so the last step, whose error is a
+    fraction of its length, starts at most ``final_cap`` away.
+    """
     d = dq.dist(pose, target)
-    t = jnp.minimum(1.0, step_cap / jnp.maximum(d, step_cap))
+    step = jnp.minimum(step_cap, jnp.maximum(final_cap, d - final_cap))
+    t = jnp.minimum(1.0, step / jnp.maximum(d, step))
     return dq.sclerp(pose, target, t)
 
 
@@ -104,7 +110,7 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max: float) -> Controller:
         explore_tau = jax.random.uniform(sub, (n_joints,), dtype, -cfg.explore_torque, cfg.explore_torque)
 
         # Control: desired displacement to the sub-goal, regressed on the k nearest observations.
-        desired = dq.rel(pose, subgoal(pose, target, cfg.step_cap))
+        desired = dq.rel(pose, subgoal(pose, target, cfg.step_cap, cfg.final_cap))
         idx = nearest(state.memory, pose, k)
         psi = state.memory.disp[idx]  # (k, 8), eq. 20
         a = state.memory.prim[idx].T  # (n, k), eq. 21

@@ -221,9 +221,14 @@ def _collect(trials, targets, carry, traces, n, h) -> dict:
     pos_err, ori_err = errors(pose, target)
     reached = st.done_step >= 0
     reason = np.where(reached, 0, np.where(st.nan, 2, 1))
-    # (steps, B, ...) chunks → (B, steps, ...), cut to the horizon.
-    dist, tau, poses, qpos = (np.concatenate([take(np.swapaxes(t[j], 0, 1)) for t in traces], axis=1)[:, :h]
-                              for j in range(4))
+    # (steps, B, ...) chunks → (B, h, ...): cut to the horizon, and if the run stopped early (every
+    # trial finished, so frozen), padded with the frozen values and zero torque.
+    def full(j):
+        x = np.concatenate([take(np.swapaxes(t[j], 0, 1)) for t in traces], axis=1)[:, :h]
+        pad = [(0, 0), (0, h - x.shape[1])] + [(0, 0)] * (x.ndim - 2)
+        return np.pad(x, pad, mode="constant" if j == 1 else "edge")
+
+    dist, tau, poses, qpos = (full(j) for j in range(4))
     return dict(
         q_start=take(trials.q_start), q_target=take(trials.q_target),
         link_lengths=take(trials.link_lengths), link_masses=take(trials.link_masses),
