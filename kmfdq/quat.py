@@ -116,17 +116,22 @@ def _atan_ratio(s2: Array, w: Array) -> tuple[Array, Array]:
     """(φ/s, (s − φ·w)/s³) for φ = atan2(s, w), s = sqrt(s2), for unit (w, s); Taylor-safe at s = 0.
 
     The second ratio is the derivative term the dual-quaternion log needs. Near s = 0 with w < 0
-    (a rotation by 2π) both are genuinely singular; they stay finite but large there.
+    (a rotation by 2π) it is genuinely singular and stays finite but large; the first grows like
+    π/s there, which the v in v·φ/s compensates, so it is evaluated without a clamp but at s = 0.
     """
     small = (s2 < _SMALL2) & (w > 0)
-    # The clamp only acts near the genuine singularity (s → 0 with w < 0).
+    # The clamps only act near the genuine singularity (s → 0 with w < 0). There v·φ/s → π·v/|v|
+    # stays well conditioned, so φ/s is only kept off s = 0 exactly (clamping s² at eps made the
+    # log of any q within ~eps^½ of −1 a wrong rotation); its gradient overflows only for
+    # 0 < s ≲ 1e-13 (float32). (s − φw)/s³ keeps s² ≥ eps, so that s³ stays representable.
+    s2_f = jnp.where(small | (s2 <= 0), 1, s2)
     s2_safe = jnp.where(small, 1, jnp.maximum(s2, _eps(s2)))
-    s = jnp.sqrt(s2_safe)
-    phi = jnp.arctan2(s, w)
+    s_f, s = jnp.sqrt(s2_f), jnp.sqrt(s2_safe)
+    phi = jnp.arctan2(s_f, w)
     w_safe = jnp.where(small, w, 1)
     x2 = s2 / (w_safe * w_safe)  # tan² φ, small on the Taylor branch
     # φ/s = atan(x)/x·(1/w), and for |q| = 1, (sin φ − φ cos φ)/sin³ φ as a series in sin² φ.
-    f = jnp.where(small, _series(_ATAN, x2) / w_safe, phi / s)
+    f = jnp.where(small, _series(_ATAN, x2) / w_safe, phi / s_f)
     g = jnp.where(small, _series(_G, s2), (s - phi * w) / (s2_safe * s))
     return f, g
 
