@@ -27,12 +27,12 @@ def _split(x: Array) -> tuple[Array, Array]:
 
 
 def _join(p: Array, q: Array) -> Array:
-    return jnp.concatenate([p, q], axis=-1)
+    return quat._cat([p, q])
 
 
 def _pure(v: Array) -> Array:
     """The pure quaternion (0, v) of a 3-vector."""
-    return jnp.concatenate([jnp.zeros_like(v[..., :1]), v], axis=-1)
+    return quat._cat([jnp.zeros_like(v[..., :1]), v])
 
 
 def identity(shape: tuple[int, ...] = (), dtype=None) -> Array:
@@ -57,11 +57,26 @@ def translation(x: Array) -> Array:
     return 2 * quat.mul(q, quat.conj(p))[..., 1:]
 
 
+def _parts(x: Array) -> list:
+    """The 8 components of x as a list of (...)-shaped arrays.
+
+    The hot ops (mul, log, exp, pow, sclerp, dist_sq) compute on components and stack once at the
+    end: XLA:CPU turns slicing and concatenating along the minor axis of a large batch into several
+    slow passes, while the component form is one elementwise fusion (≈5× faster on 1e6 poses).
+    """
+    c = jnp.moveaxis(x, -1, 0)
+    return [c[i] for i in range(8)]
+
+
+def _mul_parts(a: list, b: list) -> list:
+    real = quat._mul_parts(a[:4], b[:4])
+    d1, d2 = quat._mul_parts(a[:4], b[4:]), quat._mul_parts(a[4:], b[:4])
+    return [*real, *(u + v for u, v in zip(d1, d2))]
+
+
 def mul(a: Array, b: Array) -> Array:
     """(p₁ + εq₁)(p₂ + εq₂) = p₁p₂ + ε(p₁q₂ + q₁p₂): the pose b expressed after a."""
-    p1, q1 = _split(a)
-    p2, q2 = _split(b)
-    return _join(quat.mul(p1, p2), quat.mul(p1, q2) + quat.mul(q1, p2))
+    return quat._stack(_mul_parts(_parts(a), _parts(b)))
 
 
 def conj(x: Array) -> Array:
@@ -116,42 +131,49 @@ def to_matrix(x: Array) -> Array:
     return jnp.concatenate([rt, bottom], axis=-2)
 
 
+def _log_parts(x: list) -> list:
+    w, v, wd, vd = x[0], x[1:4], x[4], x[5:8]
+    f, g = quat._atan_ratio(v[0] * v[0] + v[1] * v[1] + v[2] * v[2], w)
+    # d(φ/s) along q, using the unit constraint ⟨p, q⟩ = 0: −w_d·(s − φw)/s³.
+    fd = -wd * g
+    zero = jnp.zeros_like(f)
+    return [zero, *(c * f for c in v), zero, *(cd * f + c * fd for c, cd in zip(v, vd))]
+
+
 def log(x: Array) -> Array:
     """Screw logarithm of a unit dual quaternion, a pure dual quaternion (0, ω/2) + ε(0, u/2).
 
     Evaluated as the dual-number extension of quat.log: the real part is ln r, the dual part its
     derivative along q. Unit inputs are assumed (scalar parts are returned as 0).
     """
-    p, q = _split(x)
-    w, v = p[..., :1], p[..., 1:]
-    wd, vd = q[..., :1], q[..., 1:]
-    f, g = quat._atan_ratio(jnp.sum(v * v, axis=-1, keepdims=True), w)
-    # d(φ/s) along q, using the unit constraint ⟨p, q⟩ = 0: −w_d·(s − φw)/s³.
-    fd = -wd * g
-    zero = jnp.zeros_like(w)
-    return jnp.concatenate([zero, v * f, zero, vd * f + v * fd], axis=-1)
+    return quat._stack(_log_parts(_parts(x)))
+
+
+def _exp_parts(x: list) -> list:
+    a, u, b, ud = x[0], x[1:4], x[4], x[5:8]
+    theta2 = u[0] * u[0] + u[1] * u[1] + u[2] * u[2]
+    sinc, dsinc = quat._sinc(theta2)
+    theta = quat._safe_sqrt(theta2)
+    dot = u[0] * ud[0] + u[1] * ud[1] + u[2] * ud[2]
+    real = [jnp.cos(theta), *(c * sinc for c in u)]
+    dual = [-sinc * dot, *(cd * sinc + c * (dot * dsinc) for c, cd in zip(u, ud))]
+    # The scalar parts commute with everything: exp(a + εb) = e^a (1 + εb).
+    ea = jnp.exp(a)
+    return [*(ea * r for r in real), *(ea * (d + b * r) for d, r in zip(dual, real))]
 
 
 def exp(x: Array) -> Array:
     """Exponential of a dual quaternion (a + ε b), inverse of :func:`log` on unit poses."""
-    p, q = _split(x)
-    a, u = p[..., :1], p[..., 1:]
-    b, ud = q[..., :1], q[..., 1:]
-    theta2 = jnp.sum(u * u, axis=-1, keepdims=True)
-    sinc, dsinc = quat._sinc(theta2)
-    theta = quat._safe_norm(u)[..., None]
-    dot = jnp.sum(u * ud, axis=-1, keepdims=True)
-    real = jnp.concatenate([jnp.cos(theta), u * sinc], axis=-1)
-    dual = jnp.concatenate([-sinc * dot, ud * sinc + u * (dot * dsinc)], axis=-1)
-    # The scalar parts commute with everything: exp(a + εb) = e^a (1 + εb).
-    ea = jnp.exp(a)
-    return _join(ea * real, ea * (dual + b * real))
+    return quat._stack(_exp_parts(_parts(x)))
+
+
+def _pow_parts(x: list, c: Array) -> list:
+    return _exp_parts([c * l for l in _log_parts(x)])
 
 
 def pow(x: Array, c: Array) -> Array:
     """x^c = exp(c·log x) (Sections 3.4, 3.7); no double-cover flip."""
-    c = jnp.asarray(c, dtype=x.dtype)[..., None]
-    return exp(c * log(x))
+    return quat._stack(_pow_parts(_parts(x), jnp.asarray(c, dtype=x.dtype)))
 
 
 def canonical(x: Array) -> Array:
@@ -161,6 +183,8 @@ def canonical(x: Array) -> Array:
 
 def sclerp(p: Array, q: Array, t: Array) -> Array:
     """ScLERP Φ(p, q, t) = p(p*q)^t along the shortest path (eq. 8)."""
+    # Keep p*q a value of its own: fusing it, in component form, into each consumer let XLA:CPU
+    # round w ≈ 0 differently per fusion at 180°, so canonical() flipped only some components.
     return mul(p, pow(canonical(mul(conj(p), q)), t))
 
 
@@ -178,13 +202,26 @@ def rel(p: Array, q: Array) -> Array:
 
 def dist_sq(p: Array, q: Array) -> Array:
     """DQdist(p, q)² (eq. 10), smooth everywhere but at 180° relative rotation; see :func:`dist`."""
-    b = rel(p, q)
-    w, v, d = b[..., 0], b[..., 1:4], b[..., 4:]
-    v2 = jnp.sum(v * v, axis=-1)
+    # rel(p, q), written out on components (the same operations as rel/from_rt), so the whole
+    # distance is one elementwise XLA fusion instead of several passes over (..., 8) arrays.
+    P, Q = jnp.moveaxis(p, -1, 0), jnp.moveaxis(q, -1, 0)
+    r1, r2 = P[:4], Q[:4]
+
+    def conj(a):
+        return (a[0], -a[1], -a[2], -a[3])
+
+    def trans(r, qd):  # translation 2·q·p* (Section 3.3)
+        return [2 * c for c in quat._mul_parts(qd, conj(r))[1:]]
+
+    dt = [b - a for a, b in zip(trans(r1, P[4:]), trans(r2, Q[4:]))]
+    r = quat._mul_parts(conj(r1), r2)
+    d = [0.5 * c for c in quat._mul_parts((jnp.zeros_like(dt[0]), *dt), r)]
+    w = r[0]
+    v2 = r[1] * r[1] + r[2] * r[2] + r[3] * r[3]
     # (1 − |w|)² written as (|v|²/(1 + |w|))², exact for a unit real part and free of the
     # cancellation that would lose small rotations in float32.
     one_minus_w = v2 / (1 + jnp.abs(w))
-    return one_minus_w**2 + v2 + jnp.sum(d * d, axis=-1)
+    return one_minus_w**2 + v2 + sum(c * c for c in d)
 
 
 def dist(p: Array, q: Array) -> Array:
