@@ -446,16 +446,18 @@ def test_exp_log_roundtrip(x):
 
 
 def test_log_at_minus_identity_is_singular():
-    """Documented limitation: log(−(1 + ε t/2)) (a 2π screw) is finite but not a valid log.
+    """Documented limitation: log(−(1 + ε t/2)) (a 2π screw about an undefined axis) is finite but
+    not a log of x, so exp(log x) ≠ x there.
 
-    The quat._atan_ratio docstring says so: at w = −1, |v| = 0 the ratios φ/s are clamped to
-    finite but huge values, so exp(log x) ≠ x. Every library op that needs a log (sclerp, scale,
-    lc) canonicalises first, where the log is well conditioned.
+    A log exists (2π about t̂ while translating along it) but is no limit of logs of nearby poses
+    (near a 2π rotation the long-way screw's dual part grows like 1/|v|): the point is genuinely
+    singular. Every library op that needs a log (sclerp, scale, lc) canonicalises first, where the
+    log is well conditioned.
     """
     x = A(np_from_rt([-1.0, 0, 0, 0], [0.3, -0.2, 0.5]))
     lx = j_log(x)
     assert bool(jnp.all(jnp.isfinite(lx)))
-    assert float(jnp.abs(lx).max()) > 1e3  # finite but huge
+    assert pose_err(N(j_exp(lx)), N(x)) > 0.1
     np.testing.assert_allclose(N(j_exp(j_log(j_canon(x)))), -N(x), atol=_tol(N(x)), rtol=0)
 
 

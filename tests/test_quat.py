@@ -331,12 +331,12 @@ def test_rotate_and_matrix(q, v):
 
 @given(quats)
 def test_log_exp_axis_angle_euler_roundtrips(q):
-    """exp∘log = id (exactly, not only as a rotation) except next to q = −1, see
-    test_log_at_minus_one; axis-angle and Euler round trips give back the rotation."""
+    """exp∘log = id (exactly, not only as a rotation; at q = −1 as a rotation, see
+    test_log_at_minus_one); axis-angle and Euler round trips give back the rotation."""
     Q = A(q)
     tol = _tol(200)
-    if q[0] > -0.9:
-        np.testing.assert_allclose(N(j_exp(j_log(Q))), q, atol=tol, rtol=0)
+    if float(jnp.sum(Q[1:] ** 2)) > 0:  # |v|² does not underflow: see test_log_at_minus_one
+        np.testing.assert_allclose(N(j_exp(j_log(Q))), N(Q), atol=tol, rtol=0)
     assert q_err(N(j_exp(j_log(Q))), q) <= tol
     axis, angle = j_to_axis_angle(Q)
     assert q_err(N(j_from_axis_angle(axis, angle)), q) <= tol
@@ -348,19 +348,21 @@ def test_log_exp_axis_angle_euler_roundtrips(q):
 
 
 def test_log_at_minus_one():
-    """Documented limitation (quat._atan_ratio): at w → −1 (a 2π rotation) the log is singular.
+    """Next to q = −1 (a 2π rotation) the log is singular, but exp∘log still gives back q.
 
-    log(−1) returns 0 (any (0, πn) would be a log), so exp(log(−1)) = +1, the same rotation; and
-    the ratio φ/|v| is evaluated with |v|² clamped to ≥ eps, so for |v|² < eps the vector part is
-    too short and exp∘log is only approximately the same rotation. The library's own callers
-    (slerp, dq.sclerp/scale/lc) pick the w ≥ 0 hemisphere first and never hit this.
+    log(−1) itself returns 0 (any (0, πn) would be a log), so exp(log(−1)) = +1, the same rotation.
+    Just off −1, v·φ/|v| → π·v/|v| is well conditioned and must be evaluated as such: an earlier
+    clamp |v|² ≥ eps made exp(log q) a wrong rotation (off by up to π) for |v| < eps^½.
     """
-    assert q_err(N(j_exp(j_log(A([-1.0, 0, 0, 0])))), np.array([-1.0, 0, 0, 0])) == 0
     np.testing.assert_array_equal(N(j_exp(j_log(A([-1.0, 0, 0, 0])))), [1, 0, 0, 0])
-    s = 0.1 * np.sqrt(_eps())
-    q = np.array([-np.sqrt(1 - s * s), s, 0, 0])  # 2π − 2s rad about x: ≡ a rotation by 2s
-    rot_err = q_err(N(j_exp(j_log(A(q)))), q)
-    assert 1e-3 * s < rot_err < 2 * np.pi  # off by more than rounding, but finite
+    eps = _eps()
+    tiny = float(jnp.finfo(_ft()).tiny)
+    for s in (10 * np.sqrt(tiny), 1e-12, 0.5 * eps, 2 * eps, 1e-5, 0.3 * np.sqrt(eps), 1e-2):
+        q = np.array([-np.sqrt(1 - s * s), s, 0, 0])
+        np.testing.assert_allclose(N(j_exp(j_log(A(q)))), N(A(q)), atol=_tol(200), rtol=0)
+    # Where |v|² underflows to 0, q is treated as −1: exp∘log is then the same rotation (+1).
+    q = np.array([-1.0, 1e-3 * np.sqrt(tiny), 0, 0])
+    assert q_err(N(j_exp(j_log(A(q)))), q) <= _tol(200)
 
 
 @given(st.tuples(*[st.floats(-0.5, 0.5, allow_nan=False, allow_infinity=False)] * 4), st.floats(0.1, 10))
