@@ -305,3 +305,8 @@ def table(m: dict) -> str:
     ]
     w = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{w}}  {v}" for k, v in rows)
+
+
+def device_count() -> int:
+    """Devices the trial axis is sharded over."""
+    return len(jax.devices())
