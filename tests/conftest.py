@@ -27,11 +27,11 @@ import jax  # noqa: E402
 import pytest  # noqa: E402
 from hypothesis import HealthCheck, settings  # noqa: E402
 
-_cache_dir = os.environ.get("JAX_COMPILATION_CACHE_DIR") or str(REPO / ".jax_cache")
-jax.config.update("jax_compilation_cache_dir", _cache_dir)
-# Cache every program: the test suite is many small compiles, each well under a second.
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
-jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+from kmfdq import compile_cache  # noqa: E402
+
+# Every program is cached (the suite is many small compiles), in $JAX_COMPILATION_CACHE_DIR or
+# the git-ignored <repo>/.jax_cache.
+compile_cache.enable(os.environ.get("JAX_COMPILATION_CACHE_DIR") or REPO / ".jax_cache")
 
 _common = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow])
 settings.register_profile("default", max_examples=60, **_common)
