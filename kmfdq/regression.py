@@ -18,46 +18,52 @@ so to second order the squared error is the plain Euclidean norm in the 6 tangen
 t/2 itself rather than the dual half u/2 of :func:`kmfdq.dq.log`: lc's translation Σ wᵢtᵢ (eq. 13) and
 dist's translation term |Δt|²/4 are *exactly* linear/quadratic in w, whereas u differs from t by
 O(θ·|t|) screw terms, so the (ω/2, t/2) model is exact in translation and only approximates the
-rotation product (``experiments/bench_regression.py`` measures both). The least-squares problem
+rotation product (``experiments/bench_regression.py`` measures both: on its 1,000 problems the
+(ω/2, t/2) guess has half the initial residual, median 1.2e-3 vs 2.4e-3, and is better in 87%). The least-squares problem
 Ψw ≈ y gets a tiny ridge term (1e-7·tr ΨᵀΨ/k), so repeated or identity observations (rank-deficient
 Ψ) still give a finite guess.
 
 Solver. ``optax.lbfgs`` (``scale_by_lbfgs`` + zoom line search) inside one bounded
 ``lax.while_loop``, in preconditioned coordinates w = w_start + P·z with P = (2ΨᵀΨ)^(-1/2) (the tangent
 model's Hessian; eigenvalues clamped at 1e-5·max in float32, 1e-9·max in float64). In z the Hessian
-is ≈ I: the first L-BFGS step is a Newton step from the guess, the line search nearly always accepts
-the unit step, and most problems converge in 1–5 iterations. The value and gradient at the current
-point are recycled from the line search, as ``optax.value_and_grad_from_state`` does; we keep them in
-the loop state ourselves because under ``vmap`` that helper's ``lax.cond`` fallback becomes a select
-that evaluates the objective once more per iteration. Stopping is dtype-aware and aims at a true
-minimum, not an early stop. The round-off level of the objective value F is
-``noise = tol·(F + √F·s)`` with s = 1 + |t_d| and tol = 4·eps (the √F term is the size of the
-rounding in F near a small residual). The loop stops when the decrease still available, estimated by
-½|∇_z F|², is below noise; after two iterations in a row that lower F by less than noise; when
-F ≤ (eps·s)² (a zero residual, reached); or at ``max_iter``. A line search that would step uphill is
-undone (and L-BFGS restarted), so w never gets worse. Under ``vmap`` the loop runs until the slowest
+is ≈ I: the first L-BFGS step is a Newton step from the guess and the line search nearly always
+accepts the unit step. The loop evaluates dist² in a lean closed form (:func:`_objective_loop`,
+equal to ``dq.dist_sq(q_d, dq.lc(Q, w))`` to round-off). The value and gradient at the current point
+are recycled from the line search, as ``optax.value_and_grad_from_state`` does; we keep them in the
+loop state ourselves because under ``vmap`` that helper's ``lax.cond`` fallback becomes a select that
+evaluates the objective once more per iteration.
+
+Stopping is dtype-aware and aims at a true minimum, not an early stop. The value F carries round-off
+``noise = tol·(F + √F·s)`` (s = 1 + |t_d|, tol = 4·eps); a value-based test would stop where F stops
+changing, which in float32 leaves w off by up to ~1e-2 along weak directions of Ψ. The gradient is
+far better resolved (its round-off in z was measured ≤ 0.7·eps·s), so the solve stops when
+|∇_z F| ≤ 2·tol·s (= 8·eps·s), when F ≤ (eps·s)² (a zero residual), after two iterations in a row that
+neither lower F beyond noise nor halve |∇_z F|, or at ``max_iter``. Below the value's round-off the
+zoom line search must judge steps by slopes: its approximate-Wolfe switch (``approx_dec_rtol``) is set
+to the round-off of F, and a step may raise F by at most noise. A step beyond that is undone and
+L-BFGS restarted. Measured on 1,000 problems: float32 answers lie within 7e-5 (max |Δw|) of the
+float64 ones, and float64 matches SLSQP to 1e-17. Under ``vmap`` the loop runs until the slowest
 problem stops; stopped problems get a zero search direction so their line search ends at once.
 
 Torque bounds. Optional ``|A·w|_j ≤ τ_max_j`` (A is (n_joints, k); actuators saturate) are handled as
 hard linear constraints by a primal active-set method around the same L-BFGS: the start is the guess
-scaled back into the polytope (w = 0 is always feasible for τ > 0); each step is the L-BFGS direction
+scaled back into the polytope (w = 0 is always feasible for τ ≥ 0); each step is the L-BFGS direction
 projected onto the face of the working set, cut at the first constraint it would cross (ratio test;
 that constraint then joins the working set); when a face is solved, the constraint with the most
-negative KKT multiplier leaves if releasing it lowers F beyond noise, else the KKT conditions hold
-and the solve ends. Why not a penalty: a quadratic penalty respects the bound only as its weight goes
-to infinity, and an augmented Lagrangian (which we tried first) needs large weights when several
-bounds are active, which in float32 stalls the line search at ~1e-4 violations and hundreds of
-iterations. The active-set iterates are feasible at *every* iteration (also at ``max_iter``): the
-returned w satisfies the bound up to round-off (relative excess ≲ 1e-5 in float32, 1e-14 in float64),
-and the bounded problems converge in about as few iterations as the unbounded ones. The controller can
-still clip b as a safety net.
+negative KKT multiplier leaves (if beyond round-off), else the KKT conditions hold and the solve
+ends. Why not a penalty: a quadratic penalty respects the bound only as its weight goes to infinity,
+and an augmented Lagrangian (tried first) needs large weights when several bounds are active, which
+in float32 stalled the line search: ~2% of 200 test problems never converged and others ended with
+1e-4–1e-3 relative violations and up to ~60 iterations. The active-set iterates are feasible at
+*every* iteration (also at ``max_iter``), so the returned w satisfies the bound up to the round-off of
+A·w (measured relative excess ≤ 6e-6 in float32, 5e-15 in float64), and bounded problems take about as
+few iterations as free ones. The controller may still clip b as a safety net.
 
-Gradients. The loop runs on ``stop_gradient`` inputs; w is attached to them by implicit
-differentiation (``lax.custom_root``) of the optimality conditions (∇_w F = 0, or with bounds the
-KKT system ∇F + Nᵀλ = 0, N·w = d on the final working set), solved with a pseudo-inverse so
-rank-deficient Ψ (repeated or identity observations) still gives finite gradients. So ``jax.grad``
-works through w and through the residual (whose gradient at an unconstrained optimum is the partial
-derivative, by the envelope theorem).
+Gradients. The loop runs on ``stop_gradient`` inputs; w is attached to (q_d, Q, A, τ) by implicit
+differentiation of the optimality conditions (∇_w F = 0, or with bounds the KKT system ∇F + Nᵀλ = 0,
+N·w = d on the final working set) in a ``jax.custom_vjp``, solved with a pseudo-inverse so
+rank-deficient Ψ (repeated or identity observations) still gives finite gradients. Reverse mode
+(``jax.grad``/``vjp``) only; forward mode (``jvp``/``jacfwd``) through ``dqreg`` is not defined.
 """
 
 from __future__ import annotations
@@ -68,7 +74,6 @@ import jax
 import jax.numpy as jnp
 import optax
 from jax import lax
-from jax.flatten_util import ravel_pytree
 
 from kmfdq import dq, quat
 
@@ -83,6 +88,7 @@ _RIDGE = 1e-7
 _MEMORY = 8
 _LS_STEPS = 12
 _PRECOND_FLOOR = {4: 1e-5, 8: 1e-9}
+_G_NOISE = 2.0  # gradient round-off in z is ≲ 0.7·eps·s (measured); the test allows 2·tol·s = 8·eps·s
 
 
 class DQRegResult(NamedTuple):
@@ -124,10 +130,10 @@ def _bound_rows(A: Array, tau: Array) -> tuple[Array, Array, Array]:
 
 
 def _objective(q_d: Array, Q: Array):
-    """w ↦ dist²(q_d, lc(Q, w)), with lc's per-observation logs ln rᵢ hoisted out of the loop.
+    """w ↦ dist²(q_d, lc(Q, w)) = dq.dist_sq(q_d, dq.lc(Q, w)), with lc's logs ln rᵢ hoisted out.
 
-    Same operations as ``dq.dist_sq(q_d, dq.lc(Q, w))`` (quat.pow is exp(c·ln q)), evaluated
-    once per line-search step, so the constant logs are taken once per problem.
+    Differentiable in q_d and Q everywhere dq is (quat.exp is Taylor-safe); used for the
+    optimality conditions that implicit differentiation works on.
     """
     logs = quat.log(dq.canonical(Q)[..., :4])  # (k, 4), hemisphere as in dq.lc
     trans = dq.translation(Q)  # (k, 3)
@@ -142,10 +148,65 @@ def _objective(q_d: Array, Q: Array):
     return f
 
 
+def _objective_loop(q_d: Array, Q: Array):
+    """The same dist²(q_d, lc(Q, w)) in a lean form for the solver loop.
+
+    With ln rᵢ = (lᵢ, θᵢ·âᵢ), rᵢ^{wᵢ} = e^{wᵢlᵢ}·(cos(wᵢθᵢ) + âᵢ·sin(wᵢθᵢ)) (âᵢ = 0 at the identity,
+    where the sine vanishes), so no Taylor branch is needed; r_d* and t_d are taken once. Then
+    eq. 10 on b = r_d*·r' and Δt = |r'|²·Σ wᵢtᵢ − t_d (the translation dq reads back from
+    r' + ε/2·t'·r'): (|b_v|²/(1 + |b_w|))² + |b_v|² + |Δt|²·|b|²/4, as dq.dist_sq computes it. Equal to
+    :func:`_objective` to round-off, also off the unit manifold; smaller to compile, faster to run.
+    """
+    logs = quat.log(dq.canonical(Q)[..., :4])  # (k, 4)
+    a = logs[:, 1:]
+    theta = jnp.sqrt(jnp.sum(a * a, axis=-1))
+    axis = a / jnp.where(theta > 0, theta, 1)[:, None]
+    trans = dq.translation(Q)
+    rd_conj = quat.conj(q_d[:4])
+    t_d = dq.translation(q_d)
+
+    def f(w):
+        ang = w * theta
+        c, s = jnp.cos(ang), jnp.sin(ang)
+        mag = jnp.exp(w * logs[:, 0])
+        r = jnp.concatenate([mag[0:1] * c[0:1], (mag[0] * s[0]) * axis[0]])
+        for i in range(1, Q.shape[0]):
+            r = quat.mul(r, jnp.concatenate([mag[i:i + 1] * c[i:i + 1], (mag[i] * s[i]) * axis[i]]))
+        b = quat.mul(rd_conj, r)
+        dt = jnp.sum(r * r) * (w @ trans) - t_d
+        v2 = jnp.sum(b[1:] ** 2)
+        one_minus_w = v2 / (1 + jnp.abs(b[0]))
+        return one_minus_w**2 + v2 + 0.25 * jnp.sum(dt * dt) * (b[0] ** 2 + v2)
+
+    return f
+
+
 def _noise(v: Array, s: Array, tol) -> Array:
     """Round-off level of the objective value v (see the module docstring)."""
     v = jnp.abs(v)
     return tol * (v + jnp.sqrt(v) * s)
+
+
+def _linesearch(approx_dec_rtol=1e-6, max_learning_rate=None):
+    """optax's zoom line search; its approximate-Wolfe switch set at the objective's round-off."""
+    return optax.scale_by_zoom_linesearch(
+        max_linesearch_steps=_LS_STEPS, max_learning_rate=max_learning_rate,
+        approx_dec_rtol=approx_dec_rtol, initial_guess_strategy="one")
+
+
+def _rtol(noise, value):
+    """The round-off of L relative to L (≥ optax's default 1e-6): below it, values are noise and
+    the line search must decide on slopes (Hager–Zhang's approximate Wolfe conditions)."""
+    return jnp.maximum(noise / jnp.maximum(jnp.abs(value), jnp.finfo(value.dtype).tiny), 1e-6)
+
+
+def _accept(value, v_new, z_new, noise):
+    """Keep a line-search step unless it is non-finite or raises L beyond its round-off.
+
+    Within round-off the zoom line search decides on slopes (its approximate Wolfe test), which
+    is what lets float32 converge the gradient far below the resolution of the value.
+    """
+    return jnp.isfinite(v_new) & jnp.all(jnp.isfinite(z_new)) & (v_new <= value + noise)
 
 
 def _select(pred, a, b):
@@ -161,7 +222,7 @@ def _setup(q_d, Q, w_start):
     """
     dtype = Q.dtype
     eps, tiny = jnp.finfo(dtype).eps, jnp.finfo(dtype).tiny
-    f = _objective(q_d, Q)
+    f = _objective_loop(q_d, Q)
     psi = tangent(Q)
     sig, V = jnp.linalg.eigh(2 * psi @ psi.T)
     sig_max = jnp.maximum(jnp.max(sig), tiny / eps)
@@ -180,9 +241,13 @@ def _solve_free(q_d, Q, w0, max_iter, tol):
     eps = jnp.finfo(dtype).eps
     s = 1 + jnp.linalg.norm(dq.translation(q_d))
     f_atol = (eps * s) ** 2
+    g_noise = _G_NOISE * tol * s
     L, P = _setup(q_d, Q, w0)
-    opt = optax.lbfgs(memory_size=_MEMORY, linesearch=optax.scale_by_zoom_linesearch(
-        max_linesearch_steps=_LS_STEPS, initial_guess_strategy="one"))
+
+    def make_opt(approx_dec_rtol=1e-6):
+        return optax.lbfgs(memory_size=_MEMORY, linesearch=_linesearch(approx_dec_rtol))
+
+    opt = make_opt()
 
     def fresh(z, value, grad):
         """A restarted L-BFGS state that already holds the objective's value and gradient at z."""
@@ -208,20 +273,22 @@ def _solve_free(q_d, Q, w0, max_iter, tol):
         # direction makes their line search end after one trial instead of failing for
         # _LS_STEPS steps at a converged point, which would hold up the whole batch.
         grad_in = jnp.where(cond(c), grad, 0)
-        updates, state = opt.update(grad_in, c.state, c.z, value=value, grad=grad_in, value_fn=L)
+        noise = _noise(value, s, tol)
+        updates, state = make_opt(_rtol(noise, value)).update(
+            grad_in, c.state, c.z, value=value, grad=grad_in, value_fn=L)
         z_new = optax.apply_updates(c.z, updates)
         v_new = optax.tree.get(state, "value")
         g_new = optax.tree.get(state, "grad")
-        improved = jnp.isfinite(v_new) & jnp.all(jnp.isfinite(z_new)) & (v_new <= value)
+        improved = _accept(value, v_new, z_new, noise)
         # A failed line search may step uphill; then restart L-BFGS from the current point.
         z_new = jnp.where(improved, z_new, c.z)
         v = jnp.where(improved, v_new, value)
         g = jnp.where(improved, g_new, grad)
         state = _select(improved, state, fresh(c.z, value, grad))
-        noise = _noise(v, s, tol)
-        progress = improved & (value - v_new > noise)
+        g_norm = jnp.linalg.norm(g)
+        progress = improved & ((value - v_new > noise) | (g_norm <= 0.5 * jnp.linalg.norm(grad)))
         stall = jnp.where(progress, 0, c.stall + 1)
-        done = (stall >= _PATIENCE) | (0.5 * jnp.sum(g * g) <= noise) | (v <= f_atol)
+        done = (stall >= _PATIENCE) | (g_norm <= g_noise) | (v <= f_atol)
         return Carry(z_new, state, c.it + 1, stall, done)
 
     z0 = jnp.zeros_like(w0)
@@ -240,6 +307,7 @@ def _solve_bounded(q_d, Q, rows, w0, max_iter, tol):
     eps = jnp.finfo(dtype).eps
     k = Q.shape[0]
     s = 1 + jnp.linalg.norm(dq.translation(q_d))
+    g_noise = _G_NOISE * tol * s
     normals, offset, bounded = rows
 
     # A feasible start: the guess pulled back towards 0 (always feasible, τ > 0) onto the polytope.
@@ -266,8 +334,7 @@ def _solve_bounded(q_d, Q, rows, w0, max_iter, tol):
 
     precond = optax.scale_by_lbfgs(memory_size=_MEMORY)
     # Steps are capped at the ratio-test length, so the line search never leaves the polytope.
-    ls = optax.scale_by_zoom_linesearch(max_linesearch_steps=_LS_STEPS, max_learning_rate=1.0,
-                                        initial_guess_strategy="one")
+    ls = _linesearch(max_learning_rate=1.0)
 
     class Carry(NamedTuple):
         z: Array
@@ -298,10 +365,12 @@ def _solve_bounded(q_d, Q, rows, w0, max_iter, tol):
         j_block = jnp.argmin(alpha)
         a_max = alpha[j_block]
         step = d * jnp.minimum(1, a_max)
-        updates, lstate = ls.update(step, c.lstate, c.z, value=value, grad=grad, value_fn=L)
+        noise = _noise(value, s, tol)
+        updates, lstate = _linesearch(_rtol(noise, value), 1.0).update(
+            step, c.lstate, c.z, value=value, grad=grad, value_fn=L)
         z_new = c.z + updates
         v_new = optax.tree.get(lstate, "value")
-        improved = jnp.isfinite(v_new) & jnp.all(jnp.isfinite(z_new)) & (v_new <= value)
+        improved = _accept(value, v_new, z_new, noise)
         eta = optax.tree.get(lstate, "learning_rate")
         # A constraint blocks if the step went all the way to it, or if it is within round-off
         # of z already (then the step is too short to change L measurably).
@@ -315,16 +384,16 @@ def _solve_bounded(q_d, Q, rows, w0, max_iter, tol):
         # A blocking constraint joins the working set; at the end of a face's solve, the constraint
         # with the most negative multiplier leaves it if releasing it would lower L beyond noise.
         W = c.W | (hit & onehot[j_block])
-        noise = _noise(v, s, tol)
-        progress = improved & (value - v_new > noise)
-        stall = jnp.where(progress | hit, 0, c.stall + 1)
         proj, lam_fn = face(W)
         g_face = proj @ g
-        face_done = ~hit & ((stall >= _PATIENCE) | (0.5 * jnp.sum(g_face * g_face) <= noise))
+        g_norm = jnp.linalg.norm(g_face)
+        progress = improved & ((value - v_new > noise) | (g_norm <= 0.5 * jnp.linalg.norm(proj @ grad)))
+        stall = jnp.where(progress | hit, 0, c.stall + 1)
+        face_done = ~hit & ((stall >= _PATIENCE) | (g_norm <= g_noise))
         lam = lam_fn(g)
         j_drop = jnp.argmin(jnp.where(W, lam, jnp.inf))
         lam_min = lam[j_drop]
-        drop = face_done & W[j_drop] & (lam_min < 0) & (0.5 * lam_min**2 > noise)
+        drop = face_done & W[j_drop] & (lam_min < -2 * g_noise)
         W = W & ~(drop & onehot[j_drop])
         pstate = _select(hit | drop | ~improved, precond.init(z_new), pstate)
         return Carry(z_new, pstate, lstate, W, lam, c.it + 1, jnp.where(hit | drop, 0, stall),
@@ -342,12 +411,44 @@ def _solve_bounded(q_d, Q, rows, w0, max_iter, tol):
     return w, out.lam / con_scale, out.W, out.it, out.done
 
 
-def _pinv_solve(g, y):
-    """Solve the linearised optimality system g(x) = y with a pseudo-inverse (any pytree x)."""
-    flat, unravel = ravel_pytree(y)
-    basis = jnp.eye(flat.shape[0], dtype=flat.dtype)
-    J = jax.vmap(lambda e: ravel_pytree(g(unravel(e)))[0])(basis).T
-    return unravel(jnp.linalg.pinv(J) @ flat)
+@jax.custom_vjp
+def _attach(q_d, Q, normals, offset, w, lam, W):
+    """w, with the derivatives of the solution map (q_d, Q, normals, offset) ↦ w* (reverse mode).
+
+    Implicit differentiation of the optimality conditions F(x, θ) = 0 for x = (w, λ): ∇_w f + N_Wᵀλ = 0
+    and N_W·w = d_W on the working set W (λ_j = 0 off it; no constraints when unbounded). The
+    cotangent is θ̄ = −∇_θ(u·F) with u = K⁺·(w̄, 0) for the symmetric KKT matrix
+    K = [[H, N_Wᵀ], [N_W, diag(1 − W)]], H = ∇²_w f; the pseudo-inverse keeps rank-deficient Ψ
+    (repeated or identity observations) finite.
+    """
+    return w
+
+
+def _attach_fwd(q_d, Q, normals, offset, w, lam, W):
+    return w, (q_d, Q, normals, offset, w, lam, W)
+
+
+def _attach_bwd(res, w_bar):
+    q_d, Q, normals, offset, w, lam, W = res
+    k, m = w.shape[0], lam.shape[0]
+    H = jax.hessian(_objective_loop(q_d, Q))(w)
+    H = 0.5 * (H + H.T)
+    N_W = jnp.where(W[:, None], normals, 0)
+    K = jnp.block([[H, N_W.T], [N_W, jnp.diag(jnp.where(W, 0, 1).astype(H.dtype))]])
+    u = jnp.linalg.pinv(K, hermitian=True) @ jnp.concatenate([w_bar, jnp.zeros(m, w.dtype)])
+    u_w, u_l = u[:k], u[k:]
+    lam_w = jnp.where(W, lam, 0)
+
+    def u_dot_F(q_d, Q, normals, offset):
+        _, du = jax.jvp(_objective(q_d, Q), (w,), (u_w,))  # u_w·∇_w f
+        N_W = jnp.where(W[:, None], normals, 0)
+        return du + u_w @ (N_W.T @ lam_w) + u_l @ jnp.where(W, normals @ w - offset, 0)
+
+    grads = jax.grad(u_dot_F, argnums=(0, 1, 2, 3))(q_d, Q, normals, offset)
+    return (*(-g for g in grads), None, None, None)
+
+
+_attach.defvjp(_attach_fwd, _attach_bwd)
 
 
 def dqreg(q_d: Array, Q: Array, A: Array | None = None, tau_max: Array | None = None, *,
@@ -369,8 +470,8 @@ def dqreg(q_d: Array, Q: Array, A: Array | None = None, tau_max: Array | None = 
       ``w, residual = dqreg(...)[:2]`` or the field names. ``converged`` is False only when
       ``max_iter`` ran out (w is then the best iterate, and feasible). One problem per call:
       ``jax.vmap`` it for batches (over any of q_d, Q, A, tau_max). The dtype is that of Q (float32
-      by default, float64 under ``JAX_ENABLE_X64``); gradients flow to q_d, Q, A and tau_max by
-      implicit differentiation.
+      by default, float64 under ``JAX_ENABLE_X64``); reverse-mode gradients flow to q_d, Q, A and
+      tau_max by implicit differentiation.
     """
     Q = jnp.asarray(Q)
     if not jnp.issubdtype(Q.dtype, jnp.floating):
@@ -389,24 +490,14 @@ def dqreg(q_d: Array, Q: Array, A: Array | None = None, tau_max: Array | None = 
 
     sg = lax.stop_gradient
     w0 = initial_guess(sg(q_d), sg(Q))
-
-    def grad_f(w):
-        return jax.grad(lambda w: dq.dist_sq(q_d, dq.lc(Q, w)))(w)
-
     if rows is None:
         w_star, it, conv = _solve_free(sg(q_d), sg(Q), w0, max_iter, tol)
-        w = lax.custom_root(grad_f, w_star, lambda _, x: x, _pinv_solve)
+        normals, offset = jnp.zeros((0, Q.shape[0]), dtype), jnp.zeros((0,), dtype)
+        lam, W = jnp.zeros((0,), dtype), jnp.zeros((0,), bool)
     else:
         w_star, lam, W, it, conv = _solve_bounded(sg(q_d), sg(Q), jax.tree.map(sg, rows), w0,
                                                   max_iter, tol)
         normals, offset, _ = rows
-
-        def kkt(x):
-            """∇f + Nᵀλ = 0 and equality on the working set W (λ = 0 off it)."""
-            w, lam = x
-            lam = jnp.where(W, lam, 0)
-            return grad_f(w) + normals.T @ lam, jnp.where(W, normals @ w - offset, x[1])
-
-        w, _ = lax.custom_root(kkt, (w_star, jnp.where(W, lam, 0)), lambda _, x: x, _pinv_solve)
+    w = _attach(q_d, Q, normals, offset, sg(w_star), sg(lam), W)
     residual = dq.dist(q_d, dq.lc(Q, w))
     return DQRegResult(w, residual, it, conv)
