@@ -382,6 +382,9 @@ def main(argv=None):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     import jax
 
+    from kmfdq import compile_cache
+
+    compile_cache.enable()
     q_d, Q, kind, _ = make_problems(args.seed, args.n)
     A, tau = random_bounds(args.seed + 1, q_d, Q)
     load = os.getloadavg()

@@ -325,12 +325,40 @@ def _solve_bounded(q_d, Q, rows, w0, max_iter, tol):
     d_z = jnp.where(bounded, (offset - normals @ w_start) / con_scale, jnp.inf)
     onehot = jnp.eye(n_z.shape[0], dtype=bool)
 
+    m = n_z.shape[0]
+    dep_tol = jnp.sqrt(eps)
+
     def face(W):
-        """(projector onto the face of working set W, multipliers λ(g) = −(NNᵀ)⁺N·g on W)."""
-        N = jnp.where(W[:, None], n_z, 0)
-        Gp = jnp.linalg.pinv(N @ N.T, hermitian=True)
-        proj = jnp.eye(k, dtype=dtype) - N.T @ Gp @ N
-        return proj, lambda g: jnp.where(W, -(Gp @ (N @ g)), 0)
+        """(projector onto the face of working set W, multipliers λ(g) with Σ_W λ_j n_j = −g on span N_W).
+
+        Modified Gram–Schmidt over the (≤ 2n, unrolled) working rows — elementwise work, where a
+        batched pseudo-inverse costs a LAPACK call per problem; a row within sqrt(eps) of the span
+        of the earlier ones (e.g. −n beside n) is dependent and gets λ = 0.
+        """
+        qs, R = [], [[None] * m for _ in range(m)]
+        for j in range(m):
+            v = jnp.where(W[j], n_z[j], 0)
+            for i, q in enumerate(qs):
+                R[i][j] = q @ v
+                v = v - R[i][j] * q
+            nv = jnp.linalg.norm(v)
+            keep = W[j] & (nv > dep_tol)
+            R[j][j] = jnp.where(keep, nv, 0)
+            qs.append(jnp.where(keep, v / jnp.where(keep, nv, 1), 0))
+        Qm = jnp.stack(qs)  # (m, k), zero rows for dropped ones
+        proj = jnp.eye(k, dtype=dtype) - Qm.T @ Qm
+
+        def lam_fn(g):
+            c = -(Qm @ g)
+            lam = [None] * m
+            for j in reversed(range(m)):  # back substitution in R λ = c
+                acc = c[j]
+                for l in range(j + 1, m):
+                    acc = acc - R[j][l] * lam[l]
+                lam[j] = jnp.where(R[j][j] > 0, acc / jnp.where(R[j][j] > 0, R[j][j], 1), 0)
+            return jnp.stack(lam)
+
+        return proj, lam_fn
 
     precond = optax.scale_by_lbfgs(memory_size=_MEMORY)
     # Steps are capped at the ratio-test length, so the line search never leaves the polytope.
