@@ -36,6 +36,6 @@ controller:
   surprise_min: 0.005         # ... and > this
   regression:
     max_iter: 100
-    tol: 1.0e-10
+    tol: null                 # null: 4·eps of the dtype (the objective's round-off level)
 run:
   chunk: 10                   # primitives per jitted chunk (progress granularity)

@@ -83,7 +83,9 @@ def max_rss_gib() -> float:
 def timed_run(cfg, first: int = 0, controller=None) -> tuple[float, dict]:
     t = time.perf_counter()
     r = sweep.run(cfg, first=first, controller=controller)
-    return time.perf_counter() - t, r
+    dt = time.perf_counter() - t
+    print(f"  {cfg.trials.n} trials from {first}: {dt:.1f} s", file=sys.stderr, flush=True)
+    return dt, r
 
 
 def physics_only(cfg) -> Controller:

@@ -2,8 +2,9 @@
 
     python experiments/robustness.py --config configs/robustness.yaml --out runs/robustness
 
-Run as a script on a CPU host, it gives XLA one device per core, so the trial axis (sharded over
-all devices) uses every core; a GPU host is unaffected.
+``--host-devices N`` splits a CPU host into N XLA devices, so the trial axis (sharded over all
+devices) uses N cores; a GPU host is unaffected. Off by default: a 1000-trial run on 2 CPU devices
+was seen to hang inside XLA's CPU executor here.
 """
 
 from __future__ import annotations
@@ -17,11 +18,12 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def use_all_cores() -> None:
-    """One XLA CPU device per core (only shapes the CPU platform); must run before jax starts."""
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_force_host_platform_device_count" not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={os.cpu_count() or 1}".strip()
+def host_devices(argv: list[str]) -> None:
+    """Applies ``--host-devices N`` (N XLA CPU devices); must run before jax starts."""
+    if "--host-devices" in argv:
+        n = int(argv[argv.index("--host-devices") + 1])
+        flags = os.environ.get("XLA_FLAGS", "")
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -31,6 +33,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--config", default="configs/robustness.yaml", help="YAML sweep config")
     ap.add_argument("--out", default=None, help="run directory (default: runs/robustness-<timestamp>)")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing run directory")
+    ap.add_argument("--host-devices", type=int, default=1, help="XLA CPU devices to shard trials over")
     args = ap.parse_args(argv)
 
     cfg = config.load(args.config, config.SweepConfig)  # validated before any JAX work
@@ -50,5 +53,5 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    use_all_cores()
+    host_devices(sys.argv)
     main()

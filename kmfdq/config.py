@@ -72,11 +72,11 @@ class RegressionConfig:
     """DQreg solver settings (eqs. 16–17)."""
 
     max_iter: int = 100
-    tol: float = 1e-10
+    tol: float | None = None  # relative decrease counted as no progress; None: 4·eps of the dtype
 
     def validate(self, key: str) -> None:
         _check(self.max_iter >= 1, f"{key}.max_iter", "an iteration cap ≥ 1")
-        _check(self.tol > 0, f"{key}.tol", "a tolerance > 0")
+        _check(self.tol is None or self.tol > 0, f"{key}.tol", "a tolerance > 0, or null for 4·eps of the dtype")
 
 
 @dataclasses.dataclass(frozen=True)
