@@ -56,7 +56,7 @@ and an augmented Lagrangian (tried first) needs large weights when several bound
 in float32 stalled the line search: ~2% of 200 test problems never converged and others ended with
 1e-4–1e-3 relative violations and up to ~60 iterations. The active-set iterates are feasible at
 *every* iteration (also at ``max_iter``), so the returned w satisfies the bound up to the round-off of
-A·w (measured relative excess ≤ 6e-6 in float32, 5e-15 in float64), and bounded problems take about as
+A·w (measured relative excess ≤ 3e-6 in float32, 9e-15 in float64), and bounded problems take about as
 few iterations as free ones. The controller may still clip b as a safety net.
 
 Gradients. The loop runs on ``stop_gradient`` inputs; w is attached to (q_d, Q, A, τ) by implicit
@@ -310,7 +310,7 @@ def _solve_bounded(q_d, Q, rows, w0, max_iter, tol):
     g_noise = _G_NOISE * tol * s
     normals, offset, bounded = rows
 
-    # A feasible start: the guess pulled back towards 0 (always feasible, τ > 0) onto the polytope.
+    # A feasible start: the guess pulled back towards 0 (always feasible, τ ≥ 0) onto the polytope.
     rate0 = normals @ w0
     hit0 = bounded & (rate0 > offset)
     t0 = jnp.min(jnp.where(hit0, offset / jnp.where(hit0, rate0, 1), 1))
@@ -410,7 +410,8 @@ def _solve_bounded(q_d, Q, rows, w0, max_iter, tol):
         g = optax.tree.get(lstate, "grad")
 
         # A blocking constraint joins the working set; at the end of a face's solve, the constraint
-        # with the most negative multiplier leaves it if releasing it would lower L beyond noise.
+        # with the most negative multiplier leaves it if that multiplier (a slope of L in z) is
+        # beyond the gradient's round-off.
         W = c.W | (hit & onehot[j_block])
         proj, lam_fn = face(W)
         g_face = proj @ g
