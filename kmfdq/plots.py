@@ -10,6 +10,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from kmfdq import dq  # noqa: E402
+
+
+def _save(fig, path: Path) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
 
 def success_curve(cfg, r: dict, path: Path) -> None:
     """Fraction of trials done vs. primitives spent, with the final position/orientation errors."""
@@ -30,24 +38,18 @@ def success_curve(cfg, r: dict, path: Path) -> None:
     ax[1].set(xlabel="final position error (mm)", ylabel="trials", title="successes")
     ax[2].hist(np.rad2deg(r["ori_err_rad"][ok]), bins=20)
     ax[2].set(xlabel="final orientation error (deg)", title="successes")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
 
 
-def _translation(pose: np.ndarray) -> np.ndarray:
-    """Translation t = 2·q·p* of unit DQs (numpy, for plotting)."""
-    p, q = pose[..., :4], pose[..., 4:]
-    pw, pv = p[..., :1], -p[..., 1:]
-    qw, qv = q[..., :1], q[..., 1:]
-    return 2 * (qw * pv + pw * qv + np.cross(qv, pv))
+def _position(pose) -> np.ndarray:
+    return np.asarray(dq.translation(np.asarray(pose)))
 
 
 def polygon_figures(r: dict, out: Path) -> None:
     """Figs. 3–6: trajectory with orthogonal views, primitives and joints for target 1, distances."""
     segs = r["segments"]
-    path = np.concatenate([_translation(r["start_pose"])[None]] + [_translation(s["pose"]) for s in segs])
-    targets = np.stack([_translation(s["target"]) for s in segs])
+    path = np.concatenate([_position(r["start_pose"])[None]] + [_position(s["pose"]) for s in segs])
+    targets = np.stack([_position(s["target"]) for s in segs])
 
     fig = plt.figure(figsize=(14, 4))  # Fig. 3
     ax = fig.add_subplot(1, 4, 1, projection="3d")
@@ -61,9 +63,7 @@ def polygon_figures(r: dict, out: Path) -> None:
         for i, t in enumerate(targets):
             ax2.annotate(str(i + 1), t[[a, b]], textcoords="offset points", xytext=(4, 4))
         ax2.set(xlabel="xyz"[a] + " (m)", ylabel="xyz"[b] + " (m)", title=name, aspect="equal")
-    fig.tight_layout()
-    fig.savefig(out / "fig3_trajectory.png", dpi=110)
-    plt.close(fig)
+    _save(fig, out / "fig3_trajectory.png")
 
     s = segs[0]
     fig, ax = plt.subplots(figsize=(7, 3.5))  # Fig. 4
@@ -71,9 +71,7 @@ def polygon_figures(r: dict, out: Path) -> None:
         ax.step(np.arange(len(s["tau"])), s["tau"][:, j], where="post", label=f"joint {j + 1}")
     ax.set(xlabel="step", ylabel="primitive magnitude τ_p (N·m)", title="primitives sent, target 1")
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(out / "fig4_primitives.png", dpi=110)
-    plt.close(fig)
+    _save(fig, out / "fig4_primitives.png")
 
     fig, ax = plt.subplots(figsize=(7, 3.5))  # Fig. 5
     q = np.concatenate([r["q_start"][None], s["qpos"]])
@@ -81,15 +79,11 @@ def polygon_figures(r: dict, out: Path) -> None:
         ax.plot(np.rad2deg(q[:, j]), label=f"joint {j + 1}")
     ax.set(xlabel="step", ylabel="joint position (deg)", title="joint positions, target 1 (simulator only)")
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(out / "fig5_joints.png", dpi=110)
-    plt.close(fig)
+    _save(fig, out / "fig5_joints.png")
 
     fig, ax = plt.subplots(figsize=(7, 3.5))  # Fig. 6
     for i, s in enumerate(segs):
         ax.plot(s["dist"], label=f"target {i + 1}")
     ax.set(xlabel="step", ylabel="DQdist to target", title="pose distance (eq. 10)")
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(out / "fig6_distance.png", dpi=110)
-    plt.close(fig)
+    _save(fig, out / "fig6_distance.png")

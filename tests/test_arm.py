@@ -69,15 +69,6 @@ def pose_error(x, y):
     return pos, rot
 
 
-@pytest.fixture
-def metric(request):
-    """conftest's record_metric (a summary table of measured numbers) when present, else a no-op."""
-    try:
-        return request.getfixturevalue("record_metric")
-    except pytest.FixtureLookupError:
-        return lambda name, value, *args, **kwargs: value
-
-
 @pytest.fixture(scope="module")
 def model():
     return arm.build(PARAMS)
@@ -168,21 +159,21 @@ def test_mjcf_site_is_dh_frame3():
         np.testing.assert_allclose(d.site_xmat[0].reshape(3, 3), rot, atol=1e-6)
 
 
-def test_fk_reproduces_table2(model, fk, metric):
+def test_fk_reproduces_table2(model, fk, record_metric):
     _, mx = model
     for q, pos, euler in TABLE2:
         q = np.deg2rad(q)
         x = fk(mx, q)
         assert bool(dq.is_unit(x))
-        metric("arm.fk vs Table 2 position (m)", np.abs(np.asarray(dq.translation(x)) - pos).max(), 1e-3)
-        metric("arm.fk vs Table 2 Euler XYZ (rad)",
+        record_metric("arm.fk vs Table 2 position (m)", np.abs(np.asarray(dq.translation(x)) - pos).max(), 1e-3)
+        record_metric("arm.fk vs Table 2 Euler XYZ (rad)",
                np.abs(np.asarray(quat.to_euler_xyz(dq.rotation(x))) - euler).max(), 1e-3)
         np.testing.assert_allclose(np.asarray(dq.translation(x)), pos, atol=1e-3)
         np.testing.assert_allclose(np.asarray(quat.to_euler_xyz(dq.rotation(x))), euler, atol=1e-3)
         assert dq.dist(x, arm.dh_fk(jnp.asarray(PARAMS.link_lengths), jnp.asarray(q))) < 1e-5
 
 
-def test_mjx_matches_native_rollout(model, single, fk, metric):
+def test_mjx_matches_native_rollout(model, single, fk, record_metric):
     _, mx = model
     reset, execute = single
     q0, tau = Q0[0], jnp.asarray(TAU[0])
@@ -190,8 +181,8 @@ def test_mjx_matches_native_rollout(model, single, fk, metric):
     _, d = native_rollout(PARAMS, q0, tau, PRIM)
     np.testing.assert_allclose(np.asarray(data.qpos), d.qpos, atol=1e-4)
     pos, rot = pose_error(arm.observe(data), native_pose(d))
-    metric("arm MJX vs native ee position after a primitive (m)", pos, 1e-4)
-    metric("arm MJX vs native ee rotation after a primitive (rad)", rot, 1e-4)
+    record_metric("arm MJX vs native ee position after a primitive (m)", pos, 1e-4)
+    record_metric("arm MJX vs native ee rotation after a primitive (rad)", rot, 1e-4)
     assert pos < 1e-4 and rot < 1e-4
     assert float(jnp.max(jnp.abs(data.qpos - q0))) > 0.1  # the primitive did move the arm
     assert dq.dist(arm.observe(data), fk(mx, data.qpos)) < 1e-5  # the observed pose is that of the final qpos
@@ -217,7 +208,7 @@ def test_instances_fields_equal_compiled(model):
         assert differing - set(arm.INSTANCE_FIELDS) <= unused, differing - set(arm.INSTANCE_FIELDS) - unused
 
 
-def test_instances_match_their_native_models(batch, metric):
+def test_instances_match_their_native_models(batch, record_metric):
     _, data, poses = batch
     for i in range(B):
         params = arm.ArmParams(link_lengths=tuple(LENGTHS[i]), link_masses=tuple(MASSES[i]))
@@ -225,15 +216,15 @@ def test_instances_match_their_native_models(batch, metric):
         # joint angles of the light, fast arms drift up to ~7e-5 rad in float32 (1e-13 in float64)
         np.testing.assert_allclose(np.asarray(data.qpos[i]), d.qpos, atol=5e-4)
         pos, rot = pose_error(poses[i], native_pose(d))
-        metric("arm instances vs own native ee position (m)", pos, 1e-4)
-        metric("arm instances vs own native ee rotation (rad)", rot, 1e-4)
+        record_metric("arm instances vs own native ee position (m)", pos, 1e-4)
+        record_metric("arm instances vs own native ee rotation (rad)", rot, 1e-4)
         assert pos < 1e-4 and rot < 1e-4, (i, pos, rot)
 
 
-def test_at_rest_after_primitive(batch, metric):
+def test_at_rest_after_primitive(batch, record_metric):
     _, data, _ = batch
     speed = np.abs(np.asarray(data.qvel)).max(axis=-1)
-    metric("arm max |qvel| after the brake (rad/s)", speed.max(), RESIDUAL_SPEED_BOUND)
+    record_metric("arm max |qvel| after the brake (rad/s)", speed.max(), RESIDUAL_SPEED_BOUND)
     assert speed.max() < RESIDUAL_SPEED_BOUND, speed
     assert np.all(np.asarray(data.ctrl) == 0)  # the brake phase ends with zero torque
 

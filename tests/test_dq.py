@@ -20,6 +20,7 @@ import pytransform3d.trajectories as ptr
 import pytransform3d.transformations as pt
 
 from kmfdq import dq, quat
+from support import check_derivatives as _check_derivatives
 
 ORACLE_TOL = 1e-12  # max abs error against pytransform3d in float64
 F32_TOL = 1e-6  # float32 near the identity, relative to max(1, |reference|)
@@ -819,28 +820,6 @@ def _partners(x):
     outs = [x, -x, np.broadcast_to(ID, x.shape), np.broadcast_to(gen, x.shape), np_dq_mul(x, flip), np_dq_mul(x, shift)]
     xs = np.concatenate([x] * len(outs))
     return xs, np.concatenate(outs)
-
-
-def _check_derivatives(name, f, args):
-    """Values, jax.grad (of a fixed random projection), jacfwd and jacrev of f w.r.t. all args are
-    finite at every point (one jitted, vmapped program per op)."""
-    args = tuple(A(a) for a in args)
-    argnums = tuple(range(len(args)))
-    out_shape = jax.eval_shape(f, *(a[0] for a in args)).shape
-    proj = jnp.asarray(np.random.default_rng(0).normal(size=out_shape), _ft())
-    scalar = lambda *a: jnp.sum(proj * f(*a))  # noqa: E731
-    transforms = {"value": f, "grad": jax.grad(scalar, argnums), "jacfwd": jax.jacfwd(f, argnums), "jacrev": jax.jacrev(f, argnums)}
-
-    @jax.jit
-    def all_finite(*a):
-        def point(*b):
-            return {k: jnp.all(jnp.array([jnp.all(jnp.isfinite(l)) for l in jax.tree_util.tree_leaves(tr(*b))])) for k, tr in transforms.items()}
-
-        return jax.vmap(point)(*a)
-
-    res = all_finite(*args)
-    bad = {k: np.nonzero(~np.asarray(v))[0].tolist() for k, v in res.items() if not np.all(np.asarray(v))}
-    assert not bad, f"{name}: non-finite at point indices {bad}"
 
 
 def _exp_points():

@@ -18,6 +18,7 @@ import pytransform3d.batch_rotations as pbr
 import pytransform3d.rotations as pr
 
 from kmfdq import quat
+from support import check_derivatives as _check_derivatives
 
 ORACLE_TOL = 1e-12
 NQ = 1036  # rows of every batched oracle call (1000 random + specials)
@@ -418,27 +419,6 @@ def test_float32_near_identity(record_metric):
 
 def _grad_quats():
     return SPECIAL  # identity, 180° (w = 0 literal and via cos(π/2)), gimbal lock, small, both signs
-
-
-def _check_derivatives(name, f, args):
-    args = tuple(A(a) for a in args)
-    argnums = tuple(range(len(args)))
-    proj = jax.tree_util.tree_map(
-        lambda s: jnp.asarray(np.random.default_rng(0).normal(size=s.shape), _ft()), jax.eval_shape(f, *(a[0] for a in args))
-    )
-    scalar = lambda *a: sum(jnp.sum(p * o) for p, o in zip(jax.tree_util.tree_leaves(proj), jax.tree_util.tree_leaves(f(*a))))  # noqa: E731
-    transforms = {"value": f, "grad": jax.grad(scalar, argnums), "jacfwd": jax.jacfwd(f, argnums), "jacrev": jax.jacrev(f, argnums)}
-
-    @jax.jit
-    def all_finite(*a):
-        def point(*b):
-            return {k: jnp.all(jnp.array([jnp.all(jnp.isfinite(l)) for l in jax.tree_util.tree_leaves(tr(*b))])) for k, tr in transforms.items()}
-
-        return jax.vmap(point)(*a)
-
-    res = all_finite(*args)
-    bad = {k: np.nonzero(~np.asarray(v))[0].tolist() for k, v in res.items() if not np.all(np.asarray(v))}
-    assert not bad, f"{name}: non-finite at point indices {bad}"
 
 
 def _pairs():

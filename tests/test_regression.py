@@ -53,15 +53,6 @@ def _grads(q_d, Q, A, tau):
 GRADS = jax.jit(jax.vmap(_grads))
 
 
-@pytest.fixture
-def metric(request):
-    """conftest's record_metric when present, else a no-op."""
-    try:
-        return request.getfixturevalue("record_metric")
-    except pytest.FixtureLookupError:
-        return lambda name, value, *args, **kwargs: value
-
-
 def _slsqp_best(request, q_d, Q, A=None, tau=None):
     """ref.slsqp_reference's best residual per problem, cached in pytest's cache (keyed by the
     problems' bytes and the scipy version): SLSQP dominates the suite's run time otherwise."""
@@ -128,12 +119,12 @@ def test_result_type_and_unpacking(free):
     assert out.iterations.dtype == jnp.int32 and out.converged.dtype == jnp.bool_
 
 
-def test_recovery(free, metric):
+def test_recovery(free, record_metric):
     """q_d = lc(Ψ, w*) for small displacements (≤ 0.1 rad, ≤ 5 cm) and w* ~ U[−2, 2]^4: zero residual."""
     m = free["kind"] == "reachable"
     native = np.asarray(free["out"].residual)[m]
     worst = max(free["ours"][m].max(), native.max())
-    metric(f"dqreg recovery residual ({DTYPE})", worst, RECOVERY_TOL)
+    record_metric(f"dqreg recovery residual ({DTYPE})", worst, RECOVERY_TOL)
     assert worst <= RECOVERY_TOL
     assert np.all(np.asarray(free["out"].converged))
 
@@ -145,7 +136,7 @@ def test_native_residual_matches_reference(free):
                                atol=1e-6 if not X64 else 1e-14)
 
 
-def test_against_slsqp(free, metric, request):
+def test_against_slsqp(free, record_metric, request):
     """Residual ≤ SLSQP's + 1e-6 in ≥ 99% of 510 problems (SLSQP ftol 1e-10 on dist, float64 numpy
     objective with analytic gradient, started from the same guess and from w = 0, best of the two)."""
     idx = np.concatenate([np.flatnonzero(free["kind"] == kd)[: N_SLSQP // 3]
@@ -154,9 +145,9 @@ def test_against_slsqp(free, metric, request):
     best, slsqp_ms = _slsqp_best(request, q_d, Q)
     diff = free["ours"][idx] - best
     frac = np.mean(diff <= 1e-6)
-    metric(f"dqreg - SLSQP residual, max ({DTYPE})", diff.max(), note=f"{len(idx)} problems")
-    metric(f"dqreg - SLSQP residual, p99 ({DTYPE})", np.quantile(diff, 0.99), 1e-6)
-    metric(f"dqreg within SLSQP+1e-6 ({DTYPE})", frac, 0.99, worse="min")
+    record_metric(f"dqreg - SLSQP residual, max ({DTYPE})", diff.max(), note=f"{len(idx)} problems")
+    record_metric(f"dqreg - SLSQP residual, p99 ({DTYPE})", np.quantile(diff, 0.99), 1e-6)
+    record_metric(f"dqreg within SLSQP+1e-6 ({DTYPE})", frac, 0.99, worse="min")
     print(f"\n[{DTYPE}] dqreg − SLSQP residual over {len(idx)} problems: max {diff.max():.3g}, "
           f"p99 {np.quantile(diff, 0.99):.3g}, median {np.median(diff):.3g}, min {diff.min():.3g}; "
           f"within 1e-6: {frac:.2%}; SLSQP median {slsqp_ms:.2f} ms/solve")
@@ -168,17 +159,17 @@ def test_against_slsqp(free, metric, request):
         assert diff.max() <= 1e-9
 
 
-def test_iterations(free, bounded, metric):
+def test_iterations(free, bounded, record_metric):
     for name, d in (("free", free), ("bounded", bounded)):
         its = np.asarray(d["out"].iterations)
-        metric(f"dqreg iterations max, {name} ({DTYPE})", its.max(), 50)
-        metric(f"dqreg iterations mean, {name} ({DTYPE})", its.mean(), 10)
+        record_metric(f"dqreg iterations max, {name} ({DTYPE})", its.max(), 50)
+        record_metric(f"dqreg iterations mean, {name} ({DTYPE})", its.mean(), 10)
         assert np.all(np.asarray(d["out"].converged))
         assert its.max() <= 50 and its.mean() <= 10
 
 
 def _hessian_norm(Q, dw):
-    """|dw| in the metric of the tangent model's Hessian 2ΨᵀΨ, where dqreg's stopping test lives.
+    """|dw| in the record_metric of the tangent model's Hessian 2ΨᵀΨ, where dqreg's stopping test lives.
 
     dqreg stops when its preconditioned gradient is at the round-off level (≈ 8·eps·s), so two
     answers to one problem may differ by that much in this norm — a lot more in raw w along a weak
@@ -292,7 +283,7 @@ def test_gradients_match_finite_differences(degenerate):
             np.testing.assert_allclose(ad, fd, rtol=1e-5, atol=1e-7, err_msg=f"{name} bounded={b}")
 
 
-def test_torque_bound_respected(bounded, metric):
+def test_torque_bound_respected(bounded, record_metric):
     """|A·w|_j ≤ τ_j up to the round-off of A·w, for every problem (also the unconverged, none here)."""
     w = np.asarray(bounded["out"].w, np.float64)
     A, tau = bounded["A"], bounded["tau"]
@@ -300,14 +291,14 @@ def test_torque_bound_respected(bounded, metric):
     roundoff = 50 * EPS * (np.where(np.isfinite(tau), tau, 0) + np.einsum("nij,nj->ni", np.abs(A), np.abs(w)))
     excess = np.where(np.isfinite(tau), (np.abs(b) - tau) / roundoff, -np.inf)
     rel = np.where(np.isfinite(tau), (np.abs(b) - tau) / np.where(np.isfinite(tau), tau, 1), -np.inf)
-    metric(f"dqreg bound excess / round-off ({DTYPE})", excess.max(), 1.0)
-    metric(f"dqreg bound relative excess ({DTYPE})", rel.max())
+    record_metric(f"dqreg bound excess / round-off ({DTYPE})", excess.max(), 1.0)
+    record_metric(f"dqreg bound relative excess ({DTYPE})", rel.max())
     assert excess.max() <= 1.0
     active = np.mean(np.any(rel > -1e-6, axis=-1))
     assert active > 0.5  # the test set really exercises the bound
 
 
-def test_bounded_against_slsqp(bounded, metric, request):
+def test_bounded_against_slsqp(bounded, record_metric, request):
     """With the bound: residual ≤ SLSQP's (same constraints, from w = 0 and the clipped guess) + 1e-6."""
     idx = np.arange(N_SLSQP_BOUNDED)
     q_d, Q, A, tau = (bounded[k][idx] for k in ("q_d", "Q", "A", "tau"))
@@ -316,8 +307,8 @@ def test_bounded_against_slsqp(bounded, metric, request):
     assert np.all(np.isfinite(best))  # SLSQP found a feasible answer (1e-8) for every problem
     diff = bounded["ours"][idx] - best
     frac = np.mean(diff <= 1e-6)
-    metric(f"dqreg - SLSQP residual with bound, max ({DTYPE})", diff.max(), note=f"{len(idx)} problems")
-    metric(f"dqreg within SLSQP+1e-6 with bound ({DTYPE})", frac, 0.99, worse="min")
+    record_metric(f"dqreg - SLSQP residual with bound, max ({DTYPE})", diff.max(), note=f"{len(idx)} problems")
+    record_metric(f"dqreg within SLSQP+1e-6 with bound ({DTYPE})", frac, 0.99, worse="min")
     assert frac >= 0.99
 
 
