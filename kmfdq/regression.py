@@ -406,7 +406,6 @@ def _solve_bounded(q_d, Q, rows, w0, max_iter, tol):
         hit = (a_max <= 1) & ((improved & (eta >= 1 - 1e-3)) | at_it)
         z_new = jnp.where(improved, z_new, c.z)
         lstate = _select(improved, lstate, c.lstate)
-        v = jnp.where(improved, v_new, value)
         g = optax.tree.get(lstate, "grad")
 
         # A blocking constraint joins the working set; at the end of a face's solve, the constraint

@@ -3,7 +3,8 @@
 This is the experiment harness: the only layer that knows both the simulator and the controller.
 It uses joint angles to place starts and to make reachable targets by forward kinematics; the
 controller only ever receives end-effector poses. Trial ``i`` draws everything from
-``fold_in(key(seed), i)``, so its result does not depend on the batch it ran in.
+``fold_in(key(seed), i)``, so what it draws does not depend on the batch it ran in (its trajectory
+does only up to float32 round-off between programs compiled for different batch shapes).
 
 All trials step together: ``vmap`` over trials inside a jitted ``lax.scan`` over a chunk of
 steps; the host loop between chunks reports progress and stops once every trial has finished.
@@ -15,7 +16,6 @@ from __future__ import annotations
 import functools
 import math
 import sys
-import time
 from typing import Callable, NamedTuple
 
 import jax

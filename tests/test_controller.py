@@ -8,7 +8,6 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from kmfdq import controller, dq, quat
 from kmfdq.config import ControllerConfig

@@ -9,7 +9,6 @@ re-evaluated with that reference, so float32 and float64 answers are judged on t
 from __future__ import annotations
 
 import hashlib
-import json
 import sys
 from pathlib import Path
 
@@ -18,7 +17,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from kmfdq import dq
 from kmfdq.regression import DQRegResult, dqreg, initial_guess
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
