@@ -7,7 +7,8 @@ Measures, in one process unless noted:
 * compile time of the batched rollout, cold (fresh persistent cache, in a subprocess) and warm (a
   second subprocess on the same cache);
 * run time of the study after compilation, total physics steps (useful: steps of active trials;
-  executed: every trial steps every chunk until all are done), peak memory (max RSS);
+  executed: every lane of every lane batch the study stepped, empty lanes and finished trials
+  waiting for the chunk's end included), peak memory (max RSS);
 * the physics floor: native ``mujoco.rollout`` with 2 threads stepping the same number of useful
   physics steps at the same timestep, with square-wave controls;
 * the same controller trial by trial (a batch of 1, looped over ``--loop-trials`` trials,
@@ -46,7 +47,7 @@ from kmfdq import arm, compile_cache, config, primitives, sweep  # noqa: E402
 from kmfdq.controller import Controller, kmfdq  # noqa: E402
 
 COMPILE_SNIPPET = """
-import json, sys, time
+import json, math, sys, time
 sys.path.insert(0, {root!r})
 from kmfdq import compile_cache, config, sweep
 import jax, jax.numpy as jnp
@@ -54,12 +55,17 @@ compile_cache.enable({cache!r})
 cfg = config.load({cfg!r})
 t0 = time.perf_counter()
 ro = sweep.make_rollout(cfg.arm, cfg.primitive, cfg.controller, cfg.run.chunk)
-trials = sweep.sample_trials(cfg, jnp.arange(cfg.trials.n))
-models = ro.models(trials.link_lengths, trials.link_masses)
-targets = ro.fk(models, trials.q_target)
-carry = ro.start(models, trials.q_start, trials.key)
+ndev = len(jax.devices())
+trials = sweep.shard(sweep.sample_trials(cfg, jnp.arange(ndev * math.ceil(cfg.trials.n / ndev))), ro.mesh)
+arms = (trials.link_lengths, trials.link_masses)
+targets = ro.fk(arms, trials.q_target)
+carry = ro.start(arms, trials.q_start, trials.key)
 t1 = time.perf_counter()
-ro.run_chunk.lower(models, targets, carry, cfg.trials.budget).compile()
+width = min(cfg.run.lanes, math.ceil(cfg.trials.n / ndev))
+idx = sweep.shard(jnp.tile(jnp.arange(width, dtype=jnp.int32), ndev), ro.mesh)
+lanes = ro.take((arms, targets, carry), idx)
+ro.run_chunk.lower(*lanes, cfg.trials.budget).compile()
+ro.put.lower(carry, idx, lanes[2]).compile()
 t2 = time.perf_counter()
 print(json.dumps(dict(setup_s=t1 - t0, chunk_compile_s=t2 - t1, total_s=t2 - t0)))
 """
@@ -147,7 +153,7 @@ def main() -> None:
     first_s, _ = timed_run(cfg)  # compiles (or loads from the cache) and runs
     run_s, r = timed_run(cfg)
     useful = int(r["steps"].sum()) * spp
-    executed = r["dist_trace"].shape[1] * cfg.trials.n * spp
+    executed = int(r["lane_steps"]) * spp
     res["batched"] = dict(first_call_s=first_s, run_s=run_s, physics_steps_useful=useful,
                           physics_steps_executed=executed, max_rss_gib=max_rss_gib(),
                           success_rate=sweep.metrics(cfg, r)["success_rate"])
@@ -157,9 +163,9 @@ def main() -> None:
     fixed = dataclasses.replace(cfg, trials=dataclasses.replace(cfg.trials, budget=h))
     timed_run(fixed, controller=phys)
     phys_s, rp = timed_run(fixed, controller=phys)
-    phys_chunks = rp["dist_trace"].shape[1]
-    res["profile"] = dict(physics_only_s=phys_s, physics_only_steps_executed=phys_chunks * cfg.trials.n * spp,
-                          physics_share_of_run=phys_s * (executed / (phys_chunks * cfg.trials.n * spp)) / run_s)
+    phys_executed = int(rp["lane_steps"]) * spp
+    res["profile"] = dict(physics_only_s=phys_s, physics_only_steps_executed=phys_executed,
+                          physics_share_of_run=phys_s * (executed / phys_executed) / run_s)
     floor = physics_floor(cfg, useful)
     res["floor"] = floor
     rate = floor["physics_steps"] / floor["seconds"]

@@ -145,12 +145,19 @@ class TrialsConfig:
 
 @dataclasses.dataclass(frozen=True)
 class RunConfig:
-    """Execution: how many steps one jitted chunk holds (the progress granularity)."""
+    """Execution: how many trials each device steps together (``lanes``), for how many primitives (``chunk``).
+
+    Between chunks the trials still running are packed into batches of ``lanes``: a smaller
+    batch wastes less on finished trials, a larger one spreads the per-step overhead wider (on a
+    GPU, thousands). A trial's trajectory depends on ``lanes`` only through float round-off.
+    """
 
     chunk: int = 10
+    lanes: int = 25
 
     def validate(self, key: str) -> None:
         _check(self.chunk >= 1, f"{key}.chunk", "a chunk of ≥ 1 steps")
+        _check(self.lanes >= 1, f"{key}.lanes", "≥ 1 trials per lane batch")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -26,12 +26,12 @@ def target_poses(cfg: PolygonConfig) -> jnp.ndarray:
 
 def run(cfg: PolygonConfig) -> dict:
     """Reaches each target in turn; returns per-target traces and results."""
-    ro = sweep.make_rollout(cfg.arm, cfg.primitive, cfg.controller, CHUNK)
+    ro = sweep.make_rollout(cfg.arm, cfg.primitive, cfg.controller, CHUNK, devices=1)  # one trial
     dtype = jnp.zeros(()).dtype
-    models = ro.models(jnp.asarray([cfg.arm.link_lengths], dtype), jnp.asarray([cfg.arm.link_masses], dtype))
+    arms = (jnp.asarray([cfg.arm.link_lengths], dtype), jnp.asarray([cfg.arm.link_masses], dtype))
     q0 = jnp.deg2rad(jnp.asarray([cfg.start_deg], dtype))
     key = jax.random.split(jax.random.key(cfg.seed), 1)
-    carry = ro.start(models, q0, key)
+    carry = ro.start(arms, q0, key)
     start_pose = np.asarray(carry.pose[0])
     fresh = jax.tree.map(np.asarray, carry.stats)  # a host copy: run_chunk donates its carry
     segments = []
@@ -41,7 +41,7 @@ def run(cfg: PolygonConfig) -> dict:
             done=jnp.zeros_like(carry.cstate.done), reexplored=jnp.zeros_like(carry.cstate.reexplored)))
         traces = []
         while True:
-            carry, trace = ro.run_chunk(models, targets, carry, cfg.budget)
+            carry, trace, _ = ro.run_chunk(arms, targets, carry, cfg.budget)
             traces.append([np.asarray(x)[:, 0] for x in trace])
             if bool(sweep.finished(carry.stats, cfg.budget)[0]):
                 break

@@ -3,12 +3,15 @@
 This is the experiment harness: the only layer that knows both the simulator and the controller.
 It uses joint angles to place starts and to make reachable targets by forward kinematics; the
 controller only ever receives end-effector poses. Trial ``i`` draws everything from
-``fold_in(key(seed), i)``, so what it draws does not depend on the batch it ran in (its trajectory
-does only up to float32 round-off between programs compiled for different batch shapes).
+``fold_in(key(seed), i)``, so what it draws does not depend on the batch it ran in.
 
-All trials step together: ``vmap`` over trials inside a jitted ``lax.scan`` over a chunk of
-steps; the host loop between chunks reports progress and stops once every trial has finished.
-The trial axis is sharded over every visible device (``jax.sharding``).
+Trials step in *lanes*: one jitted program advances a fixed number of trials (``run.lanes``) by a
+chunk of primitives, ``vmap`` over lanes inside a ``lax.while_loop`` that stops early once every
+lane has finished. Between chunks the host packs the trials still running into as few lane
+batches as they fill, so finished trials cost nothing: the study costs the steps its trials
+need, not its slowest trial times the number of trials, and a study of any size runs the same
+compiled program. The trial axis is split over every visible device (a ``jax.sharding.Mesh``);
+each device packs and steps its own block of trials with ``shard_map``, with no communication.
 """
 
 from __future__ import annotations
@@ -21,7 +24,8 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 
 from kmfdq import arm, dq, primitives, quat
 from kmfdq.config import ArmConfig, PrimitiveConfig, SweepConfig
@@ -99,44 +103,57 @@ def sample_trials(cfg: SweepConfig, indices: Array, dtype=None) -> Trials:
     return jax.vmap(one)(indices)
 
 
-def _trial_mesh() -> Mesh:
-    return Mesh(np.array(jax.devices()), ("trials",))
+def trial_mesh(devices: int | None = None) -> Mesh:
+    """A 1-D mesh over the first ``devices`` visible devices (all by default); axis "trials"."""
+    return Mesh(np.array(jax.devices()[:devices]), ("trials",))
 
 
 def shard(tree, mesh: Mesh):
-    """Places every array's leading (trial) axis across the mesh's devices."""
-    spec = NamedSharding(mesh, PartitionSpec("trials"))
+    """Places every array's leading (trial) axis across the mesh's devices, in contiguous blocks."""
+    spec = NamedSharding(mesh, P("trials"))
     return jax.tree.map(lambda x: jax.device_put(x, spec), tree)
 
 
 class Rollout(NamedTuple):
-    """The jitted pieces of a batched study (all functions of arrays; batch axis first)."""
+    """The jitted pieces of a batched study (all functions of arrays; trial or lane axis first).
 
-    models: Callable  # (link_lengths, link_masses) -> per-trial MJX models
-    start: Callable  # (models, q_start, keys) -> Carry at rest at q_start, fresh controller
-    fk: Callable  # (models, q) -> end-effector poses: reachable targets, harness only
-    run_chunk: Callable  # (models, targets, carry, budget) -> (carry, trace) after `chunk` primitives
+    ``arms`` is a pair (link_lengths, link_masses), each (B, 3): the per-trial MJX models are made
+    from it inside each program. Arrays of all trials are sharded over ``mesh`` in contiguous
+    blocks; ``take`` and ``put`` move lanes between those and a lane batch by per-device local
+    indices (see ``run``).
+    """
+
+    mesh: Mesh
+    start: Callable  # (arms, q_start, keys) -> Carry at rest at q_start, fresh controller
+    fk: Callable  # (arms, q) -> end-effector poses: reachable targets, harness only
+    run_chunk: Callable  # (arms, targets, carry, budget) -> (carry, trace, executed) of a lane batch
+    take: Callable  # (tree, idx) -> the lanes idx of every leaf (idx beyond a block: a repeated lane)
+    put: Callable  # (tree, idx, lanes) -> tree with lanes written back (idx beyond a block: dropped)
 
 
 @functools.lru_cache(maxsize=8)
 def make_rollout(arm_cfg: ArmConfig, prim_cfg: PrimitiveConfig, ctrl_cfg, chunk: int,
-                 controller: Controller | None = None) -> Rollout:
+                 controller: Controller | None = None, devices: int | None = None) -> Rollout:
     """The batched rollout: per-trial arms, starts, FK targets, and a chunk of controller steps.
 
-    ``run_chunk`` advances every trial by ``chunk`` primitives; a trial stops (frozen, zero torque)
-    once it reached its target, produced a non-finite pose, or spent ``budget`` control steps.
-    Cached on its (hashable) arguments, so repeated runs of one config reuse the compiled code.
-    Its trace is (dist to target before the step, torque sent, pose after, joint angles after) per
-    step; the joint angles are for figures only.
+    ``run_chunk`` advances a batch of lanes by up to ``chunk`` primitives and stops early once all
+    of them have finished; a trial stops (frozen, zero torque) once it reached its target, produced
+    a non-finite pose, or spent ``budget`` control steps. Its trace is (dist to target before the
+    step, torque sent, pose after, joint angles after) per primitive, padded with the frozen values
+    after the loop stopped; the joint angles are for figures only. ``executed`` (one per device) is
+    the number of primitives the loop ran. Cached on its (hashable) arguments, so repeated runs of
+    one config reuse the compiled code; the budget is a run-time argument.
     """
     params = arm_params(arm_cfg)
     prim = primitive(prim_cfg)
     _, base = arm.build(params)
     ctrl = controller or kmfdq(ctrl_cfg, n_joints=3, tau_max=arm_cfg.torque_limit)
     _, in_axes = arm.instances(base, jnp.ones((1, 3)), jnp.ones((1, 3)))
+    mesh = trial_mesh(devices)
+    local = functools.partial(jax.shard_map, mesh=mesh, check_vma=False)
 
-    def models(lengths, masses):
-        return arm.instances(base, lengths, masses)[0]
+    def models(arms):
+        return arm.instances(base, *arms)[0]
 
     def start_one(model, q, key):
         data = arm.reset(model, q)
@@ -163,22 +180,57 @@ def make_rollout(arm_cfg: ArmConfig, prim_cfg: PrimitiveConfig, ctrl_cfg, chunk:
         )
         keep = active & ok
         new = Carry(data, recorded, pose, st)
-        old = Carry(c.data, decided, c.pose, st)  # a frozen trial keeps its arm, pose and memory
+        # A frozen trial keeps its arm, pose and controller state; only the controller's hold persists.
+        old = Carry(c.data, c.cstate._replace(done=decided.done), c.pose, st)
         out = jax.tree.map(lambda n, o: jnp.where(keep, n, o), new, old)
         trace = (dq.dist(c.pose, target), jnp.where(active, tau, 0), out.pose, out.data.qpos)
         return out, trace
 
-    def start(ms, q, keys):
-        return jax.vmap(start_one, in_axes=(in_axes, 0, 0))(ms, q, keys)
+    def frozen(target, c: Carry):
+        """The trace row of a trial that does not move."""
+        return (dq.dist(c.pose, target), jnp.zeros_like(c.data.ctrl), c.pose, c.data.qpos)
 
-    def fk(ms, q):
-        return jax.vmap(arm.fk, in_axes=(in_axes, 0))(ms, q)
+    def start(arms, q, keys):
+        return jax.vmap(start_one, in_axes=(in_axes, 0, 0))(models(arms), q, keys)
 
-    def run_chunk(ms, targets, carry, budget):
+    def fk(arms, q):
+        return jax.vmap(arm.fk, in_axes=(in_axes, 0))(models(arms), q)
+
+    def chunk_local(arms, targets, carry, budget):
         step = jax.vmap(step_one, in_axes=(in_axes, 0, 0, None))
-        return jax.lax.scan(lambda c, _: step(ms, targets, c, budget), carry, None, length=chunk)
+        ms = models(arms)
+        rows = jax.vmap(frozen)(targets, carry)
+        buf = jax.tree.map(lambda r: jnp.zeros((chunk,) + r.shape, r.dtype), rows)
 
-    return Rollout(jax.jit(models), jax.jit(start), jax.jit(fk), jax.jit(run_chunk, donate_argnums=2))
+        def cond(s):
+            i, c, _ = s
+            return (i < chunk) & jnp.any(~finished(c.stats, budget))
+
+        def body(s):
+            i, c, buf = s
+            c, row = step(ms, targets, c, budget)
+            return i + 1, c, jax.tree.map(lambda b, r: b.at[i].set(r), buf, row)
+
+        i, carry, buf = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), carry, buf))
+        rows = jax.vmap(frozen)(targets, carry)
+        after = jnp.arange(chunk) >= i
+        fill = lambda b, r: jnp.where(after.reshape((chunk,) + (1,) * r.ndim), r[None], b)
+        return carry, jax.tree.map(fill, buf, rows), i[None]
+
+    def run_chunk(arms, targets, carry, budget):
+        return local(chunk_local, in_specs=(P("trials"), P("trials"), P("trials"), P()),
+                     out_specs=(P("trials"), P(None, "trials"), P("trials")))(arms, targets, carry, budget)
+
+    def take(tree, idx):
+        return local(lambda t, i: jax.tree.map(lambda x: x.at[i].get(mode="clip"), t),
+                     in_specs=(P("trials"), P("trials")), out_specs=P("trials"))(tree, idx)
+
+    def put(tree, idx, lanes):
+        return local(lambda t, i, v: jax.tree.map(lambda x, y: x.at[i].set(y, mode="drop"), t, v),
+                     in_specs=(P("trials"), P("trials"), P("trials")), out_specs=P("trials"))(tree, idx, lanes)
+
+    return Rollout(mesh, jax.jit(start), jax.jit(fk), jax.jit(run_chunk, donate_argnums=2),
+                   jax.jit(take), jax.jit(put, donate_argnums=0))
 
 
 def finished(stats: Stats, budget: int) -> Array:
@@ -190,45 +242,99 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
         controller: Controller | None = None, first: int = 0) -> dict:
     """Runs trials ``first … first + cfg.trials.n − 1`` as one batched rollout; per-trial numpy arrays.
 
-    ``controller`` replaces the KMF-DQ controller of ``cfg.controller`` with any other
-    :class:`~kmfdq.controller.Controller` (same init/decide/record shape).
+    Trials are split over the devices in contiguous blocks. Every chunk, each device packs its
+    trials still running into lane batches of ``min(cfg.run.lanes, block)`` and each batch is
+    stepped by the one compiled chunk program, so a trial's trajectory is bit-for-bit the same in
+    any study whose devices step the same number of lanes (whatever the trial count, the device
+    count, or the lane the trial ran in). ``controller`` replaces the KMF-DQ controller of
+    ``cfg.controller`` with any other :class:`~kmfdq.controller.Controller` (same init/decide/record).
     """
-    n, budget, h = cfg.trials.n, cfg.trials.budget, horizon(cfg)
-    mesh = _trial_mesh()
-    padded = mesh.devices.size * math.ceil(n / mesh.devices.size)  # trial i is trial i whatever the padding
-    trials = shard(sample_trials(cfg, first + jnp.arange(padded)), mesh)
-    ro = make_rollout(cfg.arm, cfg.primitive, cfg.controller, cfg.run.chunk, controller)
-    models = ro.models(trials.link_lengths, trials.link_masses)
-    targets = ro.fk(models, trials.q_target)
-    carry = ro.start(models, trials.q_start, trials.key)
-    traces, steps = [], 0
-    while steps < h:
-        carry, trace = ro.run_chunk(models, targets, carry, budget)
-        traces.append(trace)
-        steps += cfg.run.chunk
-        fin = np.asarray(finished(carry.stats, budget))[:n]
+    n, budget, h, chunk = cfg.trials.n, cfg.trials.budget, horizon(cfg), cfg.run.chunk
+    ro = make_rollout(cfg.arm, cfg.primitive, cfg.controller, chunk, controller)
+    ndev = ro.mesh.devices.size
+    block = math.ceil(n / ndev)  # trials per device; trial i sits on device i // block
+    width = min(cfg.run.lanes, block)  # lanes per device
+    trials = shard(sample_trials(cfg, first + jnp.arange(block * ndev)), ro.mesh)
+    arms = (trials.link_lengths, trials.link_masses)
+    targets = ro.fk(arms, trials.q_target)
+    carry = ro.start(arms, trials.q_start, trials.key)
+    real = np.arange(block * ndev) < n  # the rest pads the last block and never runs
+    host = _Traces(n, h, carry)
+    executed = 0
+    for t in range(0, h, chunk):
+        fin = np.asarray(finished(carry.stats, budget)) | ~real
         if progress:
-            progress(min(steps, h), h, int(fin.sum()), n)
+            progress(t, h, int(fin[:n].sum()), n)
         if fin.all():
             break
-    return _collect(trials, targets, carry, traces, n, h)
+        for idx in _lane_batches(~fin.reshape(ndev, block), width):
+            lane_idx = shard(jnp.asarray(idx.reshape(-1)), ro.mesh)
+            lane_carry, trace, ran = ro.run_chunk(*ro.take((arms, targets, carry), lane_idx), budget)
+            carry = ro.put(carry, lane_idx, lane_carry)
+            host.add(t, idx, block, trace)
+            executed += width * int(np.sum(ran))
+    fin = np.asarray(finished(carry.stats, budget))[:n]
+    if progress:
+        progress(h, h, int(fin.sum()), n)
+    return _collect(trials, targets, carry, host, n, executed)
 
 
-def _collect(trials, targets, carry, traces, n, h) -> dict:
+def _lane_batches(running: np.ndarray, width: int) -> list[np.ndarray]:
+    """Per-device local indices (devices, width) of the running trials (devices, block), packed in order;
+    empty lanes hold ``block`` (beyond the block: take repeats a lane, put drops it)."""
+    ndev, block = running.shape
+    alive = [np.flatnonzero(r) for r in running]
+    batches = []
+    for s in range(max(math.ceil(len(a) / width) for a in alive)):
+        idx = np.full((ndev, width), block, np.int32)
+        for d, a in enumerate(alive):
+            part = a[s * width:(s + 1) * width]
+            idx[d, :part.size] = part
+        batches.append(idx)
+    return batches
+
+
+class _Traces:
+    """Host copies of the per-trial traces (n, horizon, ...), filled chunk by chunk as lanes run.
+
+    A trial that finished stops being stepped; its rows after its last chunk are its frozen values
+    (its final distance and pose, zero torque), as if it had kept stepping.
+    """
+
+    def __init__(self, n: int, h: int, carry: Carry):
+        like = (carry.pose[:1, 0], carry.data.ctrl[:1], carry.pose[:1], carry.data.qpos[:1])
+        self.x = [np.zeros((n, h) + x.shape[1:], x.dtype) for x in like]
+        self.until = np.zeros(n, int)  # rows filled per trial
+        self.pending = []
+
+    def add(self, t: int, idx: np.ndarray, block: int, trace) -> None:
+        self.pending.append((t, idx, block, trace))  # kept on device until arrays(): no sync per chunk
+
+    def arrays(self, final_dist: np.ndarray) -> list[np.ndarray]:
+        n, h = self.x[0].shape[:2]
+        for t, idx, block, trace in self.pending:
+            trial = (np.arange(idx.shape[0])[:, None] * block + idx).reshape(-1)
+            lane = np.flatnonzero((idx.reshape(-1) < block) & (trial < n))
+            rows = min(trace[0].shape[0], h - t)
+            for x, tr in zip(self.x, trace):
+                x[trial[lane], t:t + rows] = np.swapaxes(np.asarray(tr)[:rows, lane], 0, 1)
+            self.until[trial[lane]] = t + rows
+        self.pending = []
+        dist, tau, pose, qpos = self.x
+        for i, u in enumerate(self.until):
+            dist[i, u:], tau[i, u:], pose[i, u:], qpos[i, u:] = final_dist[i], 0, pose[i, u - 1], qpos[i, u - 1]
+        return self.x
+
+
+def _collect(trials, targets, carry, traces: _Traces, n, executed) -> dict:
     take = lambda x: np.asarray(x)[:n]
     st = jax.tree.map(take, carry.stats)
     pose, target = take(carry.pose), take(targets)
     pos_err, ori_err = errors(pose, target)
     reached = st.done_step >= 0
     reason = np.where(reached, 0, np.where(st.nan, 2, 1))
-    # (steps, B, ...) chunks → (B, h, ...): cut to the horizon, and if the run stopped early (every
-    # trial finished, so frozen), padded with the frozen values and zero torque.
-    def full(j):
-        x = np.concatenate([take(np.swapaxes(t[j], 0, 1)) for t in traces], axis=1)[:, :h]
-        pad = [(0, 0), (0, h - x.shape[1])] + [(0, 0)] * (x.ndim - 2)
-        return np.pad(x, pad, mode="constant" if j == 1 else "edge")
-
-    dist, tau, poses, qpos = (full(j) for j in range(4))
+    final_dist = np.asarray(dq.dist(pose, target))
+    dist, tau, poses, qpos = traces.arrays(final_dist)
     return dict(
         q_start=take(trials.q_start), q_target=take(trials.q_target),
         link_lengths=take(trials.link_lengths), link_masses=take(trials.link_masses),
@@ -237,10 +343,11 @@ def _collect(trials, targets, carry, traces, n, h) -> dict:
         done_step=st.done_step, done_control_step=st.done_control_step,
         reached=reached, reason=reason,
         pos_err_m=pos_err, ori_err_rad=ori_err,
-        final_dist=np.asarray(dq.dist(pose, target)),
+        final_dist=final_dist,
         dist_trace=dist, tau_trace=tau, pose_trace=poses, qpos_trace=qpos,
         residual=take(carry.cstate.residual),
         reexplored=take(carry.cstate.reexplored),
+        lane_steps=np.asarray(executed),  # primitives stepped by all lanes, empty ones included
     )
 
 

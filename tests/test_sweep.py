@@ -24,7 +24,7 @@ BASE = {
     "seed": 3,
     "trials": {"n": 8, "budget": 30},
     "controller": {"memory": 48, "initial_explore": 4, "reexplore_max": 4},
-    "run": {"chunk": 8},
+    "run": {"chunk": 8, "lanes": 8},
 }
 SMALL = BASE
 TINY = {**BASE, "seed": 5, "trials": {"n": 8, "budget": 3}}
@@ -86,18 +86,48 @@ def tiny_run():
     return sweep.run(config.from_dict(config.SweepConfig, TINY))
 
 
-def test_trial_result_does_not_depend_on_the_batch(tiny_run):
-    cfg100 = config.from_dict(config.SweepConfig, {**TINY, "trials": {**TINY["trials"], "n": 100}})
-    r8, r100 = tiny_run, sweep.run(cfg100)
-    # What a trial draws from fold_in(seed, i) is exactly the same, and so is its exploration phase.
-    for key in ("q_start", "q_target", "link_lengths", "target", "steps", "reason"):
-        np.testing.assert_array_equal(r8[key], r100[key][:8], err_msg=key)
-    explore = cfg100.controller.initial_explore
-    np.testing.assert_array_equal(r8["dist_trace"][:, :explore + 1], r100["dist_trace"][:8, :explore + 1])
-    # Control steps run inside programs XLA compiles per batch shape: equal up to float32 round-off
-    # (the README's reproducibility note; measured 1.2e-7 here).
-    np.testing.assert_allclose(r8["dist_trace"], r100["dist_trace"][:8], atol=1e-4)
-    np.testing.assert_allclose(r8["final_pose"], r100["final_pose"][:8], atol=1e-4)
+@pytest.fixture(scope="module")
+def hundred():
+    """SMALL with 100 trials: the same 8-lane program packs them, 13 batches a chunk at first."""
+    return sweep.run(config.from_dict(config.SweepConfig, {**SMALL, "trials": {**SMALL["trials"], "n": 100}}))
+
+
+TRAJECTORY = ("q_start", "q_target", "link_lengths", "link_masses", "target", "final_pose", "steps",
+              "control_steps", "done_step", "reason", "reexplored", "dist_trace", "tau_trace", "pose_trace",
+              "qpos_trace")
+
+
+def test_trial_result_does_not_depend_on_the_batch(small_run, hundred):
+    # Trial i of 8 and trial i of 100 run in the same lane program, but in other lanes beside other
+    # trials, repacked every chunk as others finish: their whole 30-step runs are bit-for-bit equal.
+    _, out, _ = small_run
+    r8 = np.load(out / "arrays.npz")
+    assert hundred["lane_steps"] > hundred["steps"].sum() / 2 and len(set(hundred["steps"])) > 10
+    for key in TRAJECTORY:
+        np.testing.assert_array_equal(r8[key], hundred[key][:8], err_msg=key)
+
+
+def test_finished_trials_are_not_stepped(hundred):
+    # Lanes stepped: each trial's own steps, at most a chunk (8) past each trial's end, and the empty
+    # lanes of each chunk's last batch (< 8 per chunk) — not every trial for as long as the longest.
+    steps, chunks = hundred["steps"], -(-hundred["steps"].max() // 8)
+    assert hundred["lane_steps"] <= steps.sum() + 7 * 100 + 7 * 8 * chunks < 100 * 8 * chunks
+    # After a trial's last primitive its trace holds still: zero torque, its final pose and distance.
+    for i in np.flatnonzero(steps < steps.max() - 8):
+        after = slice(steps[i] + 1, None)
+        assert np.all(hundred["tau_trace"][i, steps[i]:] == 0)
+        np.testing.assert_array_equal(hundred["pose_trace"][i, after], np.broadcast_to(
+            hundred["final_pose"][i], hundred["pose_trace"][i, after].shape))
+        np.testing.assert_allclose(hundred["dist_trace"][i, after], hundred["final_dist"][i], atol=1e-6)  # jit vs eager
+
+
+def test_lane_batches_pack_every_running_trial_once():
+    running = np.array([[1, 0, 1, 1, 0, 1, 1], [0, 0, 0, 0, 0, 0, 1]], bool)  # 2 devices, blocks of 7
+    batches = sweep._lane_batches(running, 2)
+    assert [b.shape for b in batches] == [(2, 2)] * 3  # device 0 has 5 running: 3 batches of 2 lanes
+    idx = np.stack(batches, axis=1).reshape(2, -1)
+    np.testing.assert_array_equal(idx[0], [0, 2, 3, 5, 6, 7])  # in order, padded with 7 (= block: dropped)
+    np.testing.assert_array_equal(idx[1], [6, 7, 7, 7, 7, 7])
 
 
 def test_nan_trial_is_marked_and_leaves_others_untouched(tiny_run):
@@ -128,22 +158,26 @@ import jax
 from kmfdq import config, sweep
 assert len(jax.devices()) == 2, jax.devices()
 r = sweep.run(config.from_dict(config.SweepConfig, json.loads({cfg!r})))
-print(json.dumps({{k: r[k].tolist() for k in ("steps", "reason", "final_pose")}}))
+print(json.dumps({{k: r[k].tolist() for k in {keys!r}}}))
 """
 
 
-def test_sharded_over_two_devices_gives_the_same_results(tiny_run):
+def test_sharded_over_two_devices_gives_the_same_results(hundred):
     import os
     import subprocess
 
     import jax
 
+    # 16 trials over 2 devices: 8 per device, so each device runs the same 8-lane program as above.
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
            "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir}
-    code = SHARDED.format(root=str(ROOT), cfg=json.dumps(TINY))
+    cfg = {**SMALL, "trials": {**SMALL["trials"], "n": 16}}
+    code = SHARDED.format(root=str(ROOT), cfg=json.dumps(cfg), keys=TRAJECTORY + ("residual",))
     p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
     assert p.returncode == 0, p.stderr[-3000:]
     two = json.loads(p.stdout.strip().splitlines()[-1])
-    np.testing.assert_array_equal(two["steps"], tiny_run["steps"])
-    np.testing.assert_array_equal(two["reason"], tiny_run["reason"])
-    np.testing.assert_allclose(two["final_pose"], tiny_run["final_pose"], atol=1e-4)  # round-off, see above
+    for key in TRAJECTORY:
+        np.testing.assert_array_equal(np.asarray(two[key], hundred[key].dtype), hundred[key][:16], err_msg=key)
+    # The regression's residual, a diagnostic computed after its loop, differs by a few ulp (XLA
+    # fuses it differently in the 2-partition program); nothing downstream of it does.
+    np.testing.assert_allclose(two["residual"], hundred["residual"][:16], rtol=1e-5)
