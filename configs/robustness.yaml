@@ -39,4 +39,4 @@ controller:
     tol: null                 # null: 4·eps of the dtype (the objective's round-off level)
 run:
   chunk: 10                   # primitives per jitted chunk; finished trials are packed out between chunks
-  lanes: 25                   # trials each device steps together (on a GPU: thousands)
+  lanes: 16                   # trials each device steps together (on a GPU: thousands)

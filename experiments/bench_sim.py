@@ -30,20 +30,10 @@ import sys
 import time
 
 
-def _host_devices_flag(argv) -> int:
-    """--host-devices N, read before jax is imported: XLA fixes the CPU device count at start-up."""
-    for i, arg in enumerate(argv):
-        if arg == "--host-devices" and i + 1 < len(argv):
-            return int(argv[i + 1])
-        if arg.startswith("--host-devices="):
-            return int(arg.split("=", 1)[1])
-    return 1
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import host_devices  # noqa: E402
 
-
-if _host_devices_flag(sys.argv) > 1:
-    os.environ["XLA_FLAGS"] = (
-        os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={_host_devices_flag(sys.argv)}"
-    )
+host_devices.apply(sys.argv, default=1)  # before jax starts: XLA fixes the CPU device count then
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402

@@ -1,7 +1,7 @@
 """The robustness study's cost against its physics floor (issue: performance at scale).
 
     python experiments/bench_sweep.py --config configs/robustness.yaml --out runs/bench_sweep.json
-    python experiments/bench_sweep.py --host-devices 2 ...   # the trial axis sharded over 2 CPU devices
+    python experiments/bench_sweep.py --host-devices 1 ...   # one XLA CPU device (default: one per core)
 
 Measures, in one process unless noted:
 * compile time of the batched rollout, cold (fresh persistent cache, in a subprocess) and warm (a
@@ -21,9 +21,10 @@ from __future__ import annotations
 import os
 import sys
 
-if "--host-devices" in sys.argv:  # XLA fixes the CPU device count at start-up
-    n_dev = sys.argv[sys.argv.index("--host-devices") + 1]
-    os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={n_dev}"
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import host_devices  # noqa: E402
+
+host_devices.apply(sys.argv)  # before jax starts: XLA fixes the CPU device count then
 
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
@@ -61,7 +62,7 @@ arms = (trials.link_lengths, trials.link_masses)
 targets = ro.fk(arms, trials.q_target)
 carry = ro.start(arms, trials.q_start, trials.key)
 t1 = time.perf_counter()
-width = min(cfg.run.lanes, math.ceil(cfg.trials.n / ndev))
+width = cfg.run.lanes
 idx = sweep.shard(jnp.tile(jnp.arange(width, dtype=jnp.int32), ndev), ro.mesh)
 lanes = ro.take((arms, targets, carry), idx)
 ro.run_chunk.lower(*lanes, cfg.trials.budget).compile()
@@ -86,11 +87,12 @@ def max_rss_gib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
 
 
-def timed_run(cfg, first: int = 0, controller=None) -> tuple[float, dict]:
+def timed_run(cfg, first: int = 0, controller=None, quiet: bool = False) -> tuple[float, dict]:
     t = time.perf_counter()
     r = sweep.run(cfg, first=first, controller=controller)
     dt = time.perf_counter() - t
-    print(f"  {cfg.trials.n} trials from {first}: {dt:.1f} s", file=sys.stderr, flush=True)
+    if not quiet:
+        print(f"  {cfg.trials.n} trials from {first}: {dt:.1f} s", file=sys.stderr, flush=True)
     return dt, r
 
 
@@ -137,9 +139,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default=str(ROOT / "configs" / "robustness.yaml"))
     ap.add_argument("--out", default=None, help="JSON file for the results")
-    ap.add_argument("--loop-trials", type=int, default=5)
+    ap.add_argument("--loop-trials", type=int, default=100, help="trials run one by one (all of them: measured, not extrapolated)")
     ap.add_argument("--big", type=int, default=1000, help="trials of the scaled-up study (0: skip)")
-    ap.add_argument("--host-devices", type=int, default=1)
+    ap.add_argument("--host-devices", type=int, default=None, help="XLA CPU devices (default: one per core)")
     ap.add_argument("--skip-compile", action="store_true", help="skip the cold/warm compile subprocesses")
     args = ap.parse_args()
 
@@ -164,18 +166,25 @@ def main() -> None:
     timed_run(fixed, controller=phys)
     phys_s, rp = timed_run(fixed, controller=phys)
     phys_executed = int(rp["lane_steps"]) * spp
+    width = cfg.run.lanes
+    batch_primitive_s = phys_s / (int(rp["lane_steps"]) / width)  # every batch full here
     res["profile"] = dict(physics_only_s=phys_s, physics_only_steps_executed=phys_executed,
-                          physics_share_of_run=phys_s * (executed / phys_executed) / run_s)
+                          physics_share_of_run=phys_s * (executed / phys_executed) / run_s,
+                          lanes=width, physics_s_per_batch_primitive=batch_primitive_s,
+                          # the run cannot be shorter than its longest trial stepped at this lane width
+                          longest_trial_primitives=int(r["steps"].max()),
+                          longest_trial_physics_s=int(r["steps"].max()) * batch_primitive_s)
     floor = physics_floor(cfg, useful)
     res["floor"] = floor
     rate = floor["physics_steps"] / floor["seconds"]
     res["ratio_run_over_floor_useful"] = run_s / (useful / rate)
     res["ratio_run_over_floor_executed"] = run_s / (executed / rate)
 
-    one = dataclasses.replace(cfg, trials=dataclasses.replace(cfg.trials, n=1))
+    one = dataclasses.replace(cfg, trials=dataclasses.replace(cfg.trials, n=1), run=dataclasses.replace(cfg.run, lanes=1))
     timed_run(one)  # compile the batch-of-1 program
-    loop = [timed_run(one, first=i)[0] for i in range(args.loop_trials)]
-    res["trial_by_trial"] = dict(trials=args.loop_trials, mean_s=float(np.mean(loop)),
+    loop = [timed_run(one, first=i, quiet=True)[0] for i in range(args.loop_trials)]
+    print(f"  {args.loop_trials} trials one by one: {sum(loop):.1f} s", file=sys.stderr, flush=True)
+    res["trial_by_trial"] = dict(trials=args.loop_trials, total_s=float(np.sum(loop)), mean_s=float(np.mean(loop)),
                                  extrapolated_s=float(np.mean(loop)) * cfg.trials.n)
     res["speedup_batched_over_loop"] = res["trial_by_trial"]["extrapolated_s"] / run_s
 

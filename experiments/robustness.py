@@ -2,28 +2,21 @@
 
     python experiments/robustness.py --config configs/robustness.yaml --out runs/robustness
 
-``--host-devices N`` splits a CPU host into N XLA devices, so the trial axis (sharded over all
-devices) uses N cores; a GPU host is unaffected. Off by default: a 1000-trial run on 2 CPU devices
-was seen to hang inside XLA's CPU executor here.
+The trials are split over every device; on a CPU host, one XLA device per core by default
+(``--host-devices N`` to choose; see host_devices.py). The results do not depend on the count.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-
-def host_devices(argv: list[str]) -> None:
-    """Applies ``--host-devices N`` (N XLA CPU devices); must run before jax starts."""
-    if "--host-devices" in argv:
-        n = int(argv[argv.index("--host-devices") + 1])
-        flags = os.environ.get("XLA_FLAGS", "")
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
+import host_devices  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -33,7 +26,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--config", default="configs/robustness.yaml", help="YAML sweep config")
     ap.add_argument("--out", default=None, help="run directory (default: runs/robustness-<timestamp>)")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing run directory")
-    ap.add_argument("--host-devices", type=int, default=1, help="XLA CPU devices to shard trials over")
+    ap.add_argument("--host-devices", type=int, default=None,
+                    help="XLA CPU devices to split the trials over (default: one per core; read at start-up)")
     args = ap.parse_args(argv)
 
     cfg = config.load(args.config, config.SweepConfig)  # validated before any JAX work
@@ -53,5 +47,5 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    host_devices(sys.argv)
+    host_devices.apply(sys.argv)
     main()

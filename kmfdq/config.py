@@ -149,11 +149,13 @@ class RunConfig:
 
     Between chunks the trials still running are packed into batches of ``lanes``: a smaller
     batch wastes less on finished trials, a larger one spreads the per-step overhead wider (on a
-    GPU, thousands). A trial's trajectory depends on ``lanes`` only through float round-off.
+    GPU, thousands). Results are bit-for-bit the same for one ``lanes`` whatever the trial and
+    device counts; another ``lanes`` compiles another program, whose float round-off the closed
+    loop amplifies into different trajectories.
     """
 
     chunk: int = 10
-    lanes: int = 25
+    lanes: int = 16
 
     def validate(self, key: str) -> None:
         _check(self.chunk >= 1, f"{key}.chunk", "a chunk of ≥ 1 steps")

@@ -243,17 +243,17 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
     """Runs trials ``first … first + cfg.trials.n − 1`` as one batched rollout; per-trial numpy arrays.
 
     Trials are split over the devices in contiguous blocks. Every chunk, each device packs its
-    trials still running into lane batches of ``min(cfg.run.lanes, block)`` and each batch is
-    stepped by the one compiled chunk program, so a trial's trajectory is bit-for-bit the same in
-    any study whose devices step the same number of lanes (whatever the trial count, the device
-    count, or the lane the trial ran in). ``controller`` replaces the KMF-DQ controller of
+    trials still running into batches of ``cfg.run.lanes`` lanes (empty lanes if it has fewer) and
+    each batch is stepped by the one compiled chunk program, so a trial's trajectory is
+    bit-for-bit the same in every study with the same config and ``lanes``, whatever its trial
+    count, its device count, or the lanes the trial ran in. ``controller`` replaces the KMF-DQ controller of
     ``cfg.controller`` with any other :class:`~kmfdq.controller.Controller` (same init/decide/record).
     """
     n, budget, h, chunk = cfg.trials.n, cfg.trials.budget, horizon(cfg), cfg.run.chunk
     ro = make_rollout(cfg.arm, cfg.primitive, cfg.controller, chunk, controller)
     ndev = ro.mesh.devices.size
     block = math.ceil(n / ndev)  # trials per device; trial i sits on device i // block
-    width = min(cfg.run.lanes, block)  # lanes per device
+    width = cfg.run.lanes  # per device
     trials = shard(sample_trials(cfg, first + jnp.arange(block * ndev)), ro.mesh)
     arms = (trials.link_lengths, trials.link_masses)
     targets = ro.fk(arms, trials.q_target)

@@ -1,0 +1,32 @@
+"""``--host-devices N``: split a CPU host into N XLA devices, one per core by default.
+
+XLA fixes the CPU device count when JAX starts, so ``apply`` runs before ``import jax``. The trial
+axis of a sweep is split over every device, so N devices use N cores; a sweep's results do not
+depend on N (each device steps the same lane batches). On a GPU host the GPUs are the devices and
+this changes nothing. An ``--xla_force_host_platform_device_count`` already in XLA_FLAGS wins.
+"""
+
+from __future__ import annotations
+
+import os
+
+FLAG = "--xla_force_host_platform_device_count"
+
+
+def requested(argv: list[str], default: int) -> int:
+    """The N of ``--host-devices N`` / ``--host-devices=N`` in argv, else default."""
+    for i, arg in enumerate(argv):
+        if arg == "--host-devices" and i + 1 < len(argv):
+            return int(argv[i + 1])
+        if arg.startswith("--host-devices="):
+            return int(arg.split("=", 1)[1])
+    return default
+
+
+def apply(argv: list[str], default: int | None = None) -> int:
+    """Sets XLA_FLAGS for ``--host-devices`` (default: one device per CPU core); returns the count asked for."""
+    n = requested(argv, (os.cpu_count() or 1) if default is None else default)
+    flags = os.environ.get("XLA_FLAGS", "")
+    if n > 1 and FLAG not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {FLAG}={n}".strip()
+    return n
