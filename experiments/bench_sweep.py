@@ -6,13 +6,15 @@
 Measures, in one process unless noted:
 * compile time of the batched rollout, cold (fresh persistent cache, in a subprocess) and warm (a
   second subprocess on the same cache);
-* run time of the study after compilation, total physics steps (useful: steps of active trials;
+* run time of the study after compilation (best of ``--reps``), total physics steps (useful: steps of active trials;
   executed: every lane of every lane batch the study stepped, empty lanes and finished trials
   waiting for the chunk's end included), peak memory (max RSS);
 * the physics floor: native ``mujoco.rollout`` with 2 threads stepping the same number of useful
   physics steps at the same timestep, with square-wave controls;
-* the same controller trial by trial (a batch of 1, looped over ``--loop-trials`` trials,
-  extrapolated to the study);
+* the profile: the same rollout with decide() sending a constant torque (physics only), its
+  cost per batch and primitive, and what the longest trial costs at that rate (a lower bound);
+* the same controller trial by trial (a batch of 1 lane, looped over ``--loop-trials`` trials,
+  each the best of ``--reps``; all 100 by default, so measured rather than extrapolated);
 * the same study at ``--big`` trials (per-trial cost and peak memory).
 """
 
@@ -141,6 +143,7 @@ def main() -> None:
     ap.add_argument("--out", default=None, help="JSON file for the results")
     ap.add_argument("--loop-trials", type=int, default=100, help="trials run one by one (all of them: measured, not extrapolated)")
     ap.add_argument("--big", type=int, default=1000, help="trials of the scaled-up study (0: skip)")
+    ap.add_argument("--reps", type=int, default=2, help="timed runs of the study and of each looped trial (best kept)")
     ap.add_argument("--host-devices", type=int, default=None, help="XLA CPU devices (default: one per core)")
     ap.add_argument("--skip-compile", action="store_true", help="skip the cold/warm compile subprocesses")
     args = ap.parse_args()
@@ -153,7 +156,8 @@ def main() -> None:
 
     spp = sum(primitives.n_steps(sweep.primitive(cfg.primitive), cfg.arm.timestep))
     first_s, _ = timed_run(cfg)  # compiles (or loads from the cache) and runs
-    run_s, r = timed_run(cfg)
+    runs = [timed_run(cfg) for _ in range(args.reps)]
+    run_s, r = min(runs, key=lambda x: x[0])
     useful = int(r["steps"].sum()) * spp
     executed = int(r["lane_steps"]) * spp
     res["batched"] = dict(first_call_s=first_s, run_s=run_s, physics_steps_useful=useful,
@@ -167,7 +171,8 @@ def main() -> None:
     phys_s, rp = timed_run(fixed, controller=phys)
     phys_executed = int(rp["lane_steps"]) * spp
     width = cfg.run.lanes
-    batch_primitive_s = phys_s / (int(rp["lane_steps"]) / width)  # every batch full here
+    # wall time of one batch stepping one primitive on each device (every batch is full here)
+    batch_primitive_s = phys_s / (int(rp["lane_steps"]) / width / len(jax.devices()))
     res["profile"] = dict(physics_only_s=phys_s, physics_only_steps_executed=phys_executed,
                           physics_share_of_run=phys_s * (executed / phys_executed) / run_s,
                           lanes=width, physics_s_per_batch_primitive=batch_primitive_s,
@@ -182,7 +187,7 @@ def main() -> None:
 
     one = dataclasses.replace(cfg, trials=dataclasses.replace(cfg.trials, n=1), run=dataclasses.replace(cfg.run, lanes=1))
     timed_run(one)  # compile the batch-of-1 program
-    loop = [timed_run(one, first=i, quiet=True)[0] for i in range(args.loop_trials)]
+    loop = [min(timed_run(one, first=i, quiet=True)[0] for _ in range(args.reps)) for i in range(args.loop_trials)]
     print(f"  {args.loop_trials} trials one by one: {sum(loop):.1f} s", file=sys.stderr, flush=True)
     res["trial_by_trial"] = dict(trials=args.loop_trials, total_s=float(np.sum(loop)), mean_s=float(np.mean(loop)),
                                  extrapolated_s=float(np.mean(loop)) * cfg.trials.n)

@@ -3,7 +3,7 @@
     python experiments/robustness.py --config configs/robustness.yaml --out runs/robustness
 
 The trials are split over every device; on a CPU host, one XLA device per core by default
-(``--host-devices N`` to choose; see host_devices.py). The results do not depend on the count.
+(``--host-devices N`` to choose; see host_devices.py).
 """
 
 from __future__ import annotations

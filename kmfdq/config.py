@@ -149,9 +149,9 @@ class RunConfig:
 
     Between chunks the trials still running are packed into batches of ``lanes``: a smaller
     batch wastes less on finished trials, a larger one spreads the per-step overhead wider (on a
-    GPU, thousands). Results are bit-for-bit the same for one ``lanes`` whatever the trial and
-    device counts; another ``lanes`` compiles another program, whose float round-off the closed
-    loop amplifies into different trajectories.
+    GPU, thousands). Results are bit-for-bit the same for one ``lanes`` whatever the trial count;
+    another ``lanes`` (or device count) compiles another program, whose float round-off the
+    closed loop can amplify into different trajectories.
     """
 
     chunk: int = 10

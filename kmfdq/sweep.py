@@ -10,8 +10,9 @@ chunk of primitives, ``vmap`` over lanes inside a ``lax.while_loop`` that stops 
 lane has finished. Between chunks the host packs the trials still running into as few lane
 batches as they fill, so finished trials cost nothing: the study costs the steps its trials
 need, not its slowest trial times the number of trials, and a study of any size runs the same
-compiled program. The trial axis is split over every visible device (a ``jax.sharding.Mesh``);
-each device packs and steps its own block of trials with ``shard_map``, with no communication.
+compiled program (for a given lane width and device count). The trial axis is split over every
+visible device (a ``jax.sharding.Mesh``); each device packs and steps its own block of trials
+with ``shard_map``, with no communication between devices.
 """
 
 from __future__ import annotations
@@ -245,8 +246,9 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
     Trials are split over the devices in contiguous blocks. Every chunk, each device packs its
     trials still running into batches of ``cfg.run.lanes`` lanes (empty lanes if it has fewer) and
     each batch is stepped by the one compiled chunk program, so a trial's trajectory is
-    bit-for-bit the same in every study with the same config and ``lanes``, whatever its trial
-    count, its device count, or the lanes the trial ran in. ``controller`` replaces the KMF-DQ controller of
+    bit-for-bit the same in every study with the same config, ``lanes`` and device count,
+    whatever its trial count or the lanes the trial ran in (another device count compiles a
+    partitioned program: equal up to float32 round-off). ``controller`` replaces the KMF-DQ controller of
     ``cfg.controller`` with any other :class:`~kmfdq.controller.Controller` (same init/decide/record).
     """
     n, budget, h, chunk = cfg.trials.n, cfg.trials.budget, horizon(cfg), cfg.run.chunk
@@ -260,7 +262,7 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
     carry = ro.start(arms, trials.q_start, trials.key)
     real = np.arange(block * ndev) < n  # the rest pads the last block and never runs
     host = _Traces(n, h, carry)
-    executed = 0
+    ran = []  # primitives each batch's loop ran, per device (kept on device: no sync per batch)
     for t in range(0, h, chunk):
         fin = np.asarray(finished(carry.stats, budget)) | ~real
         if progress:
@@ -269,14 +271,14 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
             break
         for idx in _lane_batches(~fin.reshape(ndev, block), width):
             lane_idx = shard(jnp.asarray(idx.reshape(-1)), ro.mesh)
-            lane_carry, trace, ran = ro.run_chunk(*ro.take((arms, targets, carry), lane_idx), budget)
+            lane_carry, trace, steps = ro.run_chunk(*ro.take((arms, targets, carry), lane_idx), budget)
             carry = ro.put(carry, lane_idx, lane_carry)
             host.add(t, idx, block, trace)
-            executed += width * int(np.sum(ran))
+            ran.append(steps)
     fin = np.asarray(finished(carry.stats, budget))[:n]
     if progress:
         progress(h, h, int(fin.sum()), n)
-    return _collect(trials, targets, carry, host, n, executed)
+    return _collect(trials, targets, carry, host, n, width * int(sum(np.sum(r) for r in ran)))
 
 
 def _lane_batches(running: np.ndarray, width: int) -> list[np.ndarray]:

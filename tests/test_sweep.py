@@ -168,16 +168,22 @@ def test_sharded_over_two_devices_gives_the_same_results(hundred):
 
     import jax
 
-    # 16 trials over 2 devices: 8 per device, so each device runs the same 8-lane program as above.
+    # 16 trials over 2 devices: 8 per device, each stepping the same 8-lane batches as on one device.
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
            "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir}
     cfg = {**SMALL, "trials": {**SMALL["trials"], "n": 16}}
     code = SHARDED.format(root=str(ROOT), cfg=json.dumps(cfg), keys=TRAJECTORY + ("residual",))
     p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
     assert p.returncode == 0, p.stderr[-3000:]
-    two = json.loads(p.stdout.strip().splitlines()[-1])
-    for key in TRAJECTORY:
-        np.testing.assert_array_equal(np.asarray(two[key], hundred[key].dtype), hundred[key][:16], err_msg=key)
-    # The regression's residual, a diagnostic computed after its loop, differs by a few ulp (XLA
-    # fuses it differently in the 2-partition program); nothing downstream of it does.
-    np.testing.assert_allclose(two["residual"], hundred["residual"][:16], rtol=1e-5)
+    two = {k: np.asarray(v, hundred[k].dtype) for k, v in json.loads(p.stdout.strip().splitlines()[-1]).items()}
+    one = {k: hundred[k][:16] for k in two}
+    for key in ("q_start", "q_target", "target", "steps", "control_steps", "done_step", "reason", "reexplored"):
+        np.testing.assert_array_equal(two[key], one[key], err_msg=key)
+    explore = cfg["controller"]["initial_explore"]
+    np.testing.assert_array_equal(two["tau_trace"][:, :explore], one["tau_trace"][:, :explore])
+    # XLA compiles the 2-partition program apart from the 1-device one, so the two may differ at
+    # float32 round-off (here the trajectories came out bit-equal and DQreg's residual a few ulp
+    # apart; on the default config 1 trial in 32 moved by 4e-6 N·m at step 23 — the README's note).
+    for key in ("dist_trace", "tau_trace", "pose_trace", "final_pose"):
+        np.testing.assert_allclose(two[key], one[key], atol=1e-4, err_msg=key)
+    np.testing.assert_allclose(two["residual"], one["residual"], rtol=1e-4)
