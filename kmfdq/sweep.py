@@ -275,9 +275,9 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
             carry = ro.put(carry, lane_idx, lane_carry)
             host.add(t, idx, block, trace)
             ran.append(steps)
-    fin = np.asarray(finished(carry.stats, budget))[:n]
-    if progress:
-        progress(h, h, int(fin.sum()), n)
+    else:  # the horizon ran out (a trial can not outlast it: horizon() counts every primitive)
+        if progress:
+            progress(h, h, int(np.asarray(finished(carry.stats, budget))[:n].sum()), n)
     return _collect(trials, targets, carry, host, n, width * int(sum(np.sum(r) for r in ran)))
 
 
