@@ -248,8 +248,8 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
     each batch is stepped by the one compiled chunk program, so a trial's trajectory is
     bit-for-bit the same in every study with the same config, ``lanes`` and device count,
     whatever its trial count or the lanes the trial ran in (another device count compiles a
-    partitioned program: equal up to float32 round-off). ``controller`` replaces the KMF-DQ controller of
-    ``cfg.controller`` with any other :class:`~kmfdq.controller.Controller` (same init/decide/record).
+    partitioned program: equal up to float32 round-off). ``controller`` replaces the KMF-DQ
+    controller of ``cfg.controller`` with any other :class:`~kmfdq.controller.Controller`.
     """
     n, budget, h, chunk = cfg.trials.n, cfg.trials.budget, horizon(cfg), cfg.run.chunk
     ro = make_rollout(cfg.arm, cfg.primitive, cfg.controller, chunk, controller)
