@@ -3,7 +3,8 @@
 XLA fixes the CPU device count when JAX starts, so ``apply`` runs before ``import jax``. The trial
 axis of a sweep is split over every device, so N devices use N cores; each device steps the same
 lane batches, so results depend on N only through float32 round-off (the README's reproducibility
-note). On a GPU host the GPUs are the devices and this changes nothing. An ``--xla_force_host_platform_device_count`` already in XLA_FLAGS wins.
+note). On a GPU host the GPUs are the devices and this changes nothing. A device count already set
+in XLA_FLAGS (``--xla_force_host_platform_device_count``) wins.
 """
 
 from __future__ import annotations

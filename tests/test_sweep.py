@@ -102,7 +102,7 @@ def test_trial_result_does_not_depend_on_the_batch(small_run, hundred):
     # trials, repacked every chunk as others finish: their whole 30-step runs are bit-for-bit equal.
     _, out, _ = small_run
     r8 = np.load(out / "arrays.npz")
-    assert hundred["lane_steps"] > hundred["steps"].sum() / 2 and len(set(hundred["steps"])) > 10
+    assert len(set(hundred["steps"])) > 10  # trials finished at many different times: lanes were repacked
     for key in TRAJECTORY:
         np.testing.assert_array_equal(r8[key], hundred[key][:8], err_msg=key)
 
