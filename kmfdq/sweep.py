@@ -261,7 +261,7 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
     targets = ro.fk(arms, trials.q_target)
     carry = ro.start(arms, trials.q_start, trials.key)
     real = np.arange(block * ndev) < n  # the rest pads the last block and never runs
-    host = _Traces(n, h, carry)
+    host = _Traces(n, h, block, carry)
     ran = []  # primitives each batch's loop ran, per device (kept on device: no sync per batch)
     for t in range(0, h, chunk):
         fin = np.asarray(finished(carry.stats, budget)) | ~real
@@ -273,7 +273,7 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
             lane_idx = shard(jnp.asarray(idx.reshape(-1)), ro.mesh)
             lane_carry, trace, steps = ro.run_chunk(*ro.take((arms, targets, carry), lane_idx), budget)
             carry = ro.put(carry, lane_idx, lane_carry)
-            host.add(t, idx, block, trace)
+            host.add(t, idx, trace)
             ran.append(steps)
     else:  # the horizon ran out (a trial can not outlast it: horizon() counts every primitive)
         if progress:
@@ -303,20 +303,23 @@ class _Traces:
     (its final distance and pose, zero torque), as if it had kept stepping.
     """
 
-    def __init__(self, n: int, h: int, carry: Carry):
-        like = (carry.pose[:1, 0], carry.data.ctrl[:1], carry.pose[:1], carry.data.qpos[:1])
-        self.x = [np.zeros((n, h) + x.shape[1:], x.dtype) for x in like]
+    def __init__(self, n: int, h: int, block: int, carry: Carry):
+        # (dist, torque, pose, joint angles), shaped from the carry without touching its data
+        rows = (((), carry.pose.dtype), (carry.data.ctrl.shape[1:], carry.data.ctrl.dtype),
+                (carry.pose.shape[1:], carry.pose.dtype), (carry.data.qpos.shape[1:], carry.data.qpos.dtype))
+        self.x = [np.zeros((n, h) + shape, dtype) for shape, dtype in rows]
+        self.block = block  # trials per device: lane index idx of device d is trial d * block + idx
         self.until = np.zeros(n, int)  # rows filled per trial
         self.pending = []
 
-    def add(self, t: int, idx: np.ndarray, block: int, trace) -> None:
-        self.pending.append((t, idx, block, trace))  # kept on device until arrays(): no sync per chunk
+    def add(self, t: int, idx: np.ndarray, trace) -> None:
+        self.pending.append((t, idx, trace))  # kept on device until arrays(): no sync per chunk
 
     def arrays(self, final_dist: np.ndarray) -> list[np.ndarray]:
         n, h = self.x[0].shape[:2]
-        for t, idx, block, trace in self.pending:
-            trial = (np.arange(idx.shape[0])[:, None] * block + idx).reshape(-1)
-            lane = np.flatnonzero((idx.reshape(-1) < block) & (trial < n))
+        for t, idx, trace in self.pending:
+            trial = (np.arange(idx.shape[0])[:, None] * self.block + idx).reshape(-1)
+            lane = np.flatnonzero((idx.reshape(-1) < self.block) & (trial < n))
             rows = min(trace[0].shape[0], h - t)
             for x, tr in zip(self.x, trace):
                 x[trial[lane], t:t + rows] = np.swapaxes(np.asarray(tr)[:rows, lane], 0, 1)
