@@ -30,8 +30,7 @@ import sys
 import time
 
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import host_devices  # noqa: E402
+from kmfdq import host_devices  # noqa: E402
 
 host_devices.apply(sys.argv, default=1)  # before jax starts: XLA fixes the CPU device count then
 

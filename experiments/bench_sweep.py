@@ -20,11 +20,9 @@ Measures, in one process unless noted:
 
 from __future__ import annotations
 
-import os
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import host_devices  # noqa: E402
+from kmfdq import host_devices  # noqa: E402
 
 host_devices.apply(sys.argv)  # before jax starts: XLA fixes the CPU device count then
 
@@ -38,7 +36,6 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -46,26 +43,25 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from mujoco import rollout as mj_rollout  # noqa: E402
 
-from kmfdq import arm, compile_cache, config, primitives, sweep  # noqa: E402
-from kmfdq.controller import Controller, kmfdq  # noqa: E402
+from kmfdq import arm, compile_cache, config, primitives, registry, results, rollout, sweep  # noqa: E402
+from kmfdq.controller import Controller, Decision  # noqa: E402
 
 COMPILE_SNIPPET = """
 import json, math, sys, time
-sys.path.insert(0, {root!r})
-from kmfdq import compile_cache, config, sweep
+from kmfdq import compile_cache, config, registry, rollout, trials
 import jax, jax.numpy as jnp
 compile_cache.enable({cache!r})
 cfg = config.load({cfg!r})
 t0 = time.perf_counter()
-ro = sweep.make_rollout(cfg.arm, cfg.primitive, cfg.controller, cfg.run.chunk)
+ro = rollout.make_rollout(cfg.arm, cfg.primitive, registry.build("kmfdq", cfg), cfg.run.chunk)
 ndev = len(jax.devices())
-trials = sweep.shard(sweep.sample_trials(cfg, jnp.arange(ndev * math.ceil(cfg.trials.n / ndev))), ro.mesh)
+trials = rollout.shard(trials.sample(cfg, jnp.arange(ndev * math.ceil(cfg.trials.n / ndev))), ro.mesh)
 arms = (trials.link_lengths, trials.link_masses)
 targets = ro.fk(arms, trials.q_target)
 carry = ro.start(arms, trials.q_start, trials.key)
 t1 = time.perf_counter()
 width = cfg.run.lanes
-idx = sweep.shard(jnp.tile(jnp.arange(width, dtype=jnp.int32), ndev), ro.mesh)
+idx = rollout.shard(jnp.tile(jnp.arange(width, dtype=jnp.int32), ndev), ro.mesh)
 lanes = ro.take((arms, targets, carry), idx)
 ro.run_chunk.lower(*lanes, cfg.trials.budget).compile()
 ro.put.lower(carry, idx, lanes[2]).compile()
@@ -77,7 +73,7 @@ print(json.dumps(dict(setup_s=t1 - t0, chunk_compile_s=t2 - t1, total_s=t2 - t0)
 def compile_times(cfg_path: str) -> dict:
     """Cold and warm-cache compile times, each in a fresh process on one fresh cache directory."""
     with tempfile.TemporaryDirectory() as cache:
-        code = COMPILE_SNIPPET.format(root=str(ROOT), cache=cache, cfg=str(cfg_path))
+        code = COMPILE_SNIPPET.format(cache=cache, cfg=str(cfg_path))
         out = {}
         for name in ("cold", "warm"):
             p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
@@ -101,18 +97,19 @@ def timed_run(cfg, first: int = 0, controller=None, quiet: bool = False) -> tupl
 def physics_only(cfg) -> Controller:
     """The KMF-DQ controller's state and memory, but decide() sends a fixed torque and skips DQreg:
     the same rollout without the controller's own cost (the profile's physics share)."""
-    ctrl = kmfdq(cfg.controller, n_joints=3, tau_max=cfg.arm.torque_limit)
+    ctrl = registry.build("kmfdq", cfg)
+    no = jnp.zeros((), bool)
 
     def decide(state, pose, target):
-        return jnp.full((3,), 0.5, pose.dtype), state._replace(exploring=jnp.zeros((), bool))
+        return jnp.full((3,), 0.5, pose.dtype), state._replace(exploring=no), Decision(done=no, exploring=no)
 
-    return Controller(ctrl.init, decide, ctrl.record)
+    return ctrl._replace(decide=decide)
 
 
 def physics_floor(cfg, n_physics: int, threads: int = 2) -> dict:
     """Native MuJoCo stepping n_physics steps (B = trials, square-wave controls) with mujoco.rollout."""
-    params = sweep.arm_params(cfg.arm)
-    prim = sweep.primitive(cfg.primitive)
+    params = rollout.arm_params(cfg.arm)
+    prim = rollout.primitive(cfg.primitive)
     mj_model, _ = arm.build(params)
     factor, _ = primitives.schedule(prim, params.timestep)
     b = cfg.trials.n
@@ -154,7 +151,7 @@ def main() -> None:
     if not args.skip_compile:
         res["compile"] = compile_times(args.config)
 
-    spp = sum(primitives.n_steps(sweep.primitive(cfg.primitive), cfg.arm.timestep))
+    spp = sum(primitives.n_steps(rollout.primitive(cfg.primitive), cfg.arm.timestep))
     first_s, _ = timed_run(cfg)  # compiles (or loads from the cache) and runs
     runs = [timed_run(cfg) for _ in range(args.reps)]
     run_s, r = min(runs, key=lambda x: x[0])
@@ -162,10 +159,10 @@ def main() -> None:
     executed = int(r["lane_steps"]) * spp
     res["batched"] = dict(first_call_s=first_s, run_s=run_s, physics_steps_useful=useful,
                           physics_steps_executed=executed, max_rss_gib=max_rss_gib(),
-                          success_rate=sweep.metrics(cfg, r)["success_rate"])
+                          success_rate=results.metrics(cfg.trials.budget, r)["success_rate"])
     # Profile: the same number of chunks with the controller's decide() replaced by a constant.
     phys = physics_only(cfg)
-    h = sweep.horizon(cfg)
+    h = sweep.horizon(cfg, phys)
     fixed = dataclasses.replace(cfg, trials=dataclasses.replace(cfg.trials, budget=h))
     timed_run(fixed, controller=phys)
     phys_s, rp = timed_run(fixed, controller=phys)
@@ -199,7 +196,7 @@ def main() -> None:
         big_s, rb = timed_run(big)
         res["big"] = dict(trials=args.big, first_call_s=big_first, run_s=big_s,
                           per_trial_ms=1000 * big_s / args.big, per_trial_ms_at_n=1000 * run_s / cfg.trials.n,
-                          max_rss_gib=max_rss_gib(), success_rate=sweep.metrics(big, rb)["success_rate"])
+                          max_rss_gib=max_rss_gib(), success_rate=results.metrics(big.trials.budget, rb)["success_rate"])
 
     print(json.dumps(res, indent=2))
     if args.out:

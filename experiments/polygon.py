@@ -6,12 +6,8 @@
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from kmfdq import compile_cache, config, plots, polygon, rundir  # noqa: E402
+from kmfdq.config import CONTROLLERS
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -19,12 +15,15 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--config", default="configs/polygon.yaml", help="YAML polygon config")
     ap.add_argument("--out", default=None, help="run directory (default: runs/polygon-<timestamp>)")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing run directory")
+    ap.add_argument("--controller", default="kmfdq", choices=CONTROLLERS, help="controller to run (default kmfdq)")
     args = ap.parse_args(argv)
+
+    from kmfdq import compile_cache, config, plots, polygon, rundir
 
     cfg = config.load(args.config, config.PolygonConfig)
     out = rundir.create(args.out, "polygon", args.overwrite)
     compile_cache.enable()
-    r = polygon.run(cfg)
+    r = polygon.run(cfg, args.controller)
     m = polygon.metrics(r)
     rundir.save(out, cfg, m, polygon.arrays(r))
     plots.polygon_figures(r, out)

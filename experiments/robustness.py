@@ -1,49 +1,40 @@
-"""The robustness sweep of Section 5 as one batched rollout.
+"""The robustness sweep of Section 5 as one batched rollout (a thin CLI over ``kmfdq.run``).
 
     python experiments/robustness.py --config configs/robustness.yaml --out runs/robustness
 
 The trials are split over every device; on a CPU host, one XLA device per core by default
-(``--host-devices N`` to choose; see host_devices.py).
+(``--host-devices N`` to choose; see ``kmfdq/host_devices.py``). ``--controller NAME`` runs a
+baseline instead of KMF-DQ on the same trials.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import host_devices  # noqa: E402
+from kmfdq import host_devices
+from kmfdq.config import CONTROLLERS
 
 
 def main(argv: list[str] | None = None) -> dict:
-    from kmfdq import compile_cache, config, plots, rundir, sweep
-
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default="configs/robustness.yaml", help="YAML sweep config")
     ap.add_argument("--out", default=None, help="run directory (default: runs/robustness-<timestamp>)")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing run directory")
+    ap.add_argument("--controller", default="kmfdq", choices=CONTROLLERS, help="controller to run (default kmfdq)")
     ap.add_argument("--host-devices", type=int, default=None,
                     help="XLA CPU devices to split the trials over (default: one per core; read at start-up)")
     args = ap.parse_args(argv)
 
-    cfg = config.load(args.config, config.SweepConfig)  # validated before any JAX work
-    out = rundir.create(args.out, "robustness", args.overwrite)
+    from kmfdq import compile_cache, report, rundir, study
+
+    cfg = study.load(args.config)  # validated before any JAX work
     compile_cache.enable()
-    t0 = time.perf_counter()
-    result = sweep.run(cfg, progress=sweep.print_progress)
-    wall = time.perf_counter() - t0
-    m = sweep.metrics(cfg, result)
-    m["wall_s"] = wall
-    m["devices"] = sweep.device_count()
-    rundir.save(out, cfg, m, result)
-    plots.success_curve(cfg, result, out / "success.png")
-    print(sweep.table(m))
-    print(f"wall time {wall:.1f} s (compile included) on {m['devices']} device(s); run directory: {out}")
-    return m
+    r = study.run(cfg, args.controller, out=args.out or rundir.default("robustness"), overwrite=args.overwrite)
+    print(report.table(r.metrics))
+    print(f"wall time {r.metrics['wall_s']:.1f} s (compile included) on {r.metrics['devices']} device(s); "
+          f"run directory: {r.path}")
+    return r.metrics
 
 
 if __name__ == "__main__":

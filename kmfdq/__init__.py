@@ -1,6 +1,23 @@
-"""kmfdq: kinematic-model-free pose control with dual quaternions, in JAX and MJX."""
+"""kmfdq: kinematic-model-free pose control with dual quaternions, in JAX and MJX.
 
-from kmfdq import dq, quat
+``kmfdq.run(config)`` runs a study (see :mod:`kmfdq.study`); ``kmfdq.dq`` and ``kmfdq.quat`` are
+the jittable DQ ops. Submodules load on first use, so ``import kmfdq`` starts no JAX backend and
+``kmfdq.host_devices`` can still set XLA's flags before it starts.
+"""
 
-__all__ = ["dq", "quat"]
+from __future__ import annotations
+
+import importlib
+
+__all__ = ["dq", "quat", "run", "compare", "Result"]
 __version__ = "0.1.0"
+
+_FROM_STUDY = ("run", "compare", "Result")
+
+
+def __getattr__(name: str):
+    if name in _FROM_STUDY:
+        return getattr(importlib.import_module("kmfdq.study"), name)
+    if name in ("dq", "quat"):
+        return importlib.import_module(f"kmfdq.{name}")
+    raise AttributeError(f"module 'kmfdq' has no attribute {name!r}")

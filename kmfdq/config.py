@@ -17,6 +17,10 @@ from typing import Any
 import yaml
 
 
+CONTROLLERS = ("kmfdq", "broyden", "kmf_linear", "model_based")
+"""The controllers a study can run by name (``kmfdq.registry`` builds them)."""
+
+
 class ConfigError(ValueError):
     """A config value is unknown, mistyped or impossible; the message names the key."""
 
@@ -115,6 +119,41 @@ class ControllerConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class BroydenConfig:
+    """The Broyden-Jacobian baseline (``kmfdq.broyden``); it shares σ, sub-goals and the initial
+    exploration with ``controller``."""
+
+    damping: float = 1e-3  # damped pseudo-inverse of Ĵ: λ² = damping · tr(ĴᵀĴ) / n
+
+    def validate(self, key: str) -> None:
+        _check(self.damping >= 0, f"{key}.damping", "a relative damping ≥ 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelBasedConfig:
+    """The model-based baseline (``kmfdq.model_based``): IK and dynamics on the nominal arm (``arm``)."""
+
+    ik_iters: int = 20  # damped Gauss-Newton iterations of the pose IK per step (warm-started)
+    ik_starts: int = 16  # joint-space starts of the IK when a trial begins (best one kept)
+
+    def validate(self, key: str) -> None:
+        _check(self.ik_iters >= 1, f"{key}.ik_iters", "≥ 1 IK iterations")
+        _check(self.ik_starts >= 1, f"{key}.ik_starts", "≥ 1 IK starts")
+
+
+@dataclasses.dataclass(frozen=True)
+class BaselinesConfig:
+    """Settings of the baseline controllers that ``controller`` (KMF-DQ's section) does not hold."""
+
+    broyden: BroydenConfig = BroydenConfig()
+    model_based: ModelBasedConfig = ModelBasedConfig()
+
+    def validate(self, key: str) -> None:
+        self.broyden.validate(f"{key}.broyden")
+        self.model_based.validate(f"{key}.model_based")
+
+
+@dataclasses.dataclass(frozen=True)
 class TrialsConfig:
     """How many trials, their step budget, and how starts and reachable targets are sampled.
 
@@ -171,6 +210,7 @@ class SweepConfig:
     arm: ArmConfig = ArmConfig()
     primitive: PrimitiveConfig = PrimitiveConfig()
     controller: ControllerConfig = ControllerConfig()
+    baselines: BaselinesConfig = BaselinesConfig()
     run: RunConfig = RunConfig()
 
     def validate(self, key: str = "") -> None:
@@ -183,6 +223,25 @@ class SweepConfig:
                _join(key, "controller.memory"),
                f"room for every primitive of a trial: ≥ initial_explore + trials.budget + reexplore_max "
                f"= {c.initial_explore + self.trials.budget + c.reexplore_max}")
+
+
+@dataclasses.dataclass(frozen=True)
+class CompareConfig(SweepConfig):
+    """A comparison (``configs/compare.yaml``): one study per listed controller, on identical trials."""
+
+    controllers: tuple[str, ...] = CONTROLLERS
+
+    def validate(self, key: str = "") -> None:
+        super().validate(key)
+        k = _join(key, "controllers")
+        _check(len(self.controllers) >= 1, k, f"at least one of {list(CONTROLLERS)}")
+        for i, name in enumerate(self.controllers):
+            _check(name in CONTROLLERS, f"{k}[{i}]", f"one of {list(CONTROLLERS)}, got {name!r}")
+        _check(len(set(self.controllers)) == len(self.controllers), k, "each controller at most once")
+
+    def study(self) -> SweepConfig:
+        """The study of one controller: this config without the controller list."""
+        return SweepConfig(**{f.name: getattr(self, f.name) for f in dataclasses.fields(SweepConfig)})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -208,6 +267,7 @@ class PolygonConfig:
     arm: ArmConfig = ArmConfig()
     primitive: PrimitiveConfig = PrimitiveConfig()
     controller: ControllerConfig = ControllerConfig()
+    baselines: BaselinesConfig = BaselinesConfig()
 
     def validate(self, key: str = "") -> None:
         _check(len(self.start_deg) == 3, _join(key, "start_deg"), "3 joint angles in degrees")
@@ -215,7 +275,7 @@ class PolygonConfig:
         _check(self.budget >= 1, _join(key, "budget"), "a step budget per target ≥ 1")
         for i, t in enumerate(self.targets):
             t.validate(_join(key, f"targets[{i}]"))
-        for name in ("arm", "primitive", "controller"):
+        for name in ("arm", "primitive", "controller", "baselines"):
             getattr(self, name).validate(_join(key, name))
         c = self.controller
         need = c.initial_explore + len(self.targets) * (self.budget + c.reexplore_max)

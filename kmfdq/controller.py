@@ -1,28 +1,31 @@
-"""The KMF-DQ controller (Section 4, Fig. 1) as a pair of pure functions over a fixed-size state.
+"""The controller contract, and the KMF-DQ controller (Section 4, Fig. 1) as one value of it.
 
-The controller is kinematic-model-free: its only inputs are end-effector poses (unit dual
-quaternions), the target pose and its own memory. This module imports the DQ algebra and the
-regression and nothing of the simulator — the import graph is the proof.
-
-Shape, borrowed from optax: ``kmfdq(cfg, n_joints, tau_max) -> Controller(init, decide, record)``,
+A controller is a :class:`Controller`: pure, single-trial, jittable and vmappable functions over a
+state that is any pytree (optax's discipline: the harness never looks inside it),
 
 * ``init(key, pose) -> state``
-* ``decide(state, pose, target) -> (primitive, state)``
-* ``record(state, pose_before, primitive, pose_after) -> state``
+* ``decide(state, pose, target) -> (tau, state, Decision(done, exploring))``
+* ``record(state, pose_before, tau, pose_after) -> state``
+* ``summary(state) -> {name: per-trial scalar}``, reported by the harness, never interpreted
+* ``retarget(state) -> state``, called when a new target is given with the memory kept (polygon)
 
-all single-trial, jittable and vmappable; a sweep runs any ``Controller``.
+What the harness needs to know comes back as data (:class:`Decision`). A model-free controller
+sees only end-effector poses (unit dual quaternions), the target and its own state: this module
+imports the DQ algebra and the regression and nothing of the simulator — the import graph is the
+proof. ``kmfdq(cfg, n_joints, tau_max)`` builds KMF-DQ; ``kmf_linear`` is the same controller with
+an ordinary least-squares local model in place of DQLC/DQreg (the "why dual quaternions?" ablation).
 """
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import Any, Callable, Generic, NamedTuple, TypeVar
 
 import jax
 import jax.numpy as jnp
 
-from kmfdq import dq
-from kmfdq.config import ControllerConfig
-from kmfdq.regression import dqreg
+from kmfdq import dq, quat
+from kmfdq.config import ControllerConfig, RegressionConfig
+from kmfdq.regression import dqreg, tangent
 
 Array = jnp.ndarray
 
@@ -50,12 +53,33 @@ class State(NamedTuple):
     key: Array
 
 
-class Controller(NamedTuple):
-    """A controller as three pure functions (see the module docstring)."""
+S = TypeVar("S")  # a controller's state: any pytree
 
-    init: Callable[..., State]
-    decide: Callable[..., tuple[Array, State]]
-    record: Callable[..., State]
+
+class Decision(NamedTuple):
+    """What ``decide`` tells the harness about the primitive it returns (per-trial arrays)."""
+
+    done: Array  # () bool: the controller holds (target reached); the harness stops the trial
+    exploring: Array  # () bool: this primitive is not model-based (not counted as a control step)
+
+
+def _same(state):
+    return state
+
+
+class Controller(NamedTuple, Generic[S]):
+    """A controller as pure single-trial functions of arrays (see the module docstring).
+
+    ``explore_max`` is the most exploratory primitives it sends in one trial: with the control
+    budget it bounds a trial's length, so the harness can size its traces.
+    """
+
+    init: Callable[[Array, Array], S]  # (key, pose) -> state
+    decide: Callable[[S, Array, Array], tuple[Array, S, Decision]]  # (state, pose, target)
+    record: Callable[[S, Array, Array, Array], S]  # (state, pose_before, tau, pose_after)
+    summary: Callable[[S], dict[str, Array]]  # per-trial scalars to report
+    retarget: Callable[[S], S] = _same  # a new target, memory kept
+    explore_max: int = 0
 
 
 def subgoal(pose: Array, target: Array, step_cap: float, final_cap: float = 0.0) -> Array:
@@ -79,9 +103,63 @@ def nearest(memory: Memory, pose: Array, k: int) -> Array:
     return jax.lax.top_k(-d, k)[1]
 
 
-def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max: float) -> Controller:
-    """The KMF-DQ controller of Section 4 with the settings ``cfg``."""
+class LocalFit(NamedTuple):
+    """A local model's answer for one step: the primitive, its predicted displacement, the misfit."""
+
+    tau: Array  # (n,) torque magnitudes to send
+    anticipated: Array  # (8,) the displacement the model predicts tau causes
+    residual: Array  # () DQdist(desired, anticipated)
+
+
+LocalModel = Callable[[Array, Array, Array, Any], LocalFit]
+"""(desired (8,), Ψ (k, 8) observed displacements, A (n, k) their primitives, tau_max) -> LocalFit."""
+
+
+def dq_regression(cfg: RegressionConfig) -> LocalModel:
+    """KMF-DQ's local model: w = DQreg(desired, Ψ) under |A·w| ≤ τ_max, b = A·w (eqs. 20–23)."""
+
+    def fit(desired, psi, a, tau_max):
+        w = dqreg(desired, psi, a, tau_max, max_iter=cfg.max_iter, tol=cfg.tol)
+        tau = jnp.clip(a @ w.w, -tau_max, tau_max)  # eq. 22
+        return LocalFit(tau, dq.lc(psi, w.w), w.residual)
+
+    return fit
+
+
+def from_tangent(y: Array) -> Array:
+    """The pose whose tangent coordinates (ω/2, t/2) (``regression.tangent``) are y (..., 6)."""
+    v = y[..., :3]
+    r = quat.exp(jnp.concatenate([jnp.zeros_like(v[..., :1]), v], axis=-1))
+    return dq.from_rt(r, 2 * y[..., 3:])
+
+
+def lstsq(a: Array, y: Array, ridge: float = 1e-6) -> Array:
+    """argmin_x |a·x − y|² + λ|x|² for a (m, n), y (m, ...), with λ = ridge·tr(aᵀa)/n (finite if rank-deficient)."""
+    g = a.T @ a
+    n = g.shape[-1]
+    lam = ridge * jnp.trace(g) / n + jnp.finfo(g.dtype).tiny / jnp.finfo(g.dtype).eps
+    return jnp.linalg.solve(g + lam * jnp.eye(n, dtype=g.dtype), a.T @ y)
+
+
+def linear_regression(desired, psi, a, tau_max) -> LocalFit:
+    """The ablation's local model: ordinary least squares J (6, n) of the displacements' tangent
+    coordinates on the primitives, T ≈ J·A, then b = argmin |J·b − y| for the sub-goal's y (no DQLC/DQreg)."""
+    t = tangent(psi)  # (k, 6)
+    jac = lstsq(a.T, t).T  # (6, n): t_i ≈ J a_i
+    tau = jnp.clip(lstsq(jac, tangent(desired)), -tau_max, tau_max)
+    anticipated = from_tangent(jac @ tau)
+    return LocalFit(tau, anticipated, dq.dist(desired, anticipated))
+
+
+def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max: float,
+          local_model: LocalModel | None = None) -> Controller[State]:
+    """The KMF-DQ controller of Section 4 with the settings ``cfg``.
+
+    ``local_model`` maps the k nearest observations to a primitive (default: DQreg,
+    :func:`dq_regression`); memory, exploration, sub-goals and the surprise rule stay the same.
+    """
     m, k = cfg.memory, cfg.k
+    fit_local = local_model or dq_regression(cfg.regression)
 
     def init(key: Array, pose: Array) -> State:
         dtype = pose.dtype
@@ -102,33 +180,29 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max: float) -> Controller:
             key=key,
         )
 
-    def decide(state: State, pose: Array, target: Array) -> tuple[Array, State]:
+    def decide(state: State, pose: Array, target: Array) -> tuple[Array, State, Decision]:
         """One step of Fig. 1: hold, explore, or regress the k nearest observations (eqs. 20–23)."""
         dtype = pose.dtype
         done = state.done | (dq.dist(pose, target) < cfg.sigma)
         key, sub = jax.random.split(state.key)
         explore_tau = jax.random.uniform(sub, (n_joints,), dtype, -cfg.explore_torque, cfg.explore_torque)
 
-        # Control: desired displacement to the sub-goal, regressed on the k nearest observations.
+        # Control: desired displacement to the sub-goal, fitted on the k nearest observations.
         desired = dq.rel(pose, subgoal(pose, target, cfg.step_cap, cfg.final_cap))
         idx = nearest(state.memory, pose, k)
-        psi = state.memory.disp[idx]  # (k, 8), eq. 20
-        a = state.memory.prim[idx].T  # (n, k), eq. 21
-        fit = dqreg(desired, psi, a, tau_max, max_iter=cfg.regression.max_iter, tol=cfg.regression.tol)
-        control_tau = jnp.clip(a @ fit.w, -tau_max, tau_max)  # eq. 22
-        anticipated = dq.lc(psi, fit.w)
+        fit = fit_local(desired, state.memory.disp[idx], state.memory.prim[idx].T, tau_max)  # eqs. 20–21
 
         exploring = (state.explore_left > 0) & ~done
-        tau = jnp.where(done, 0, jnp.where(exploring, explore_tau, control_tau)).astype(dtype)
+        tau = jnp.where(done, 0, jnp.where(exploring, explore_tau, fit.tau)).astype(dtype)
         new = state._replace(
             explore_left=state.explore_left - exploring.astype(jnp.int32),
             exploring=exploring,
-            anticipated=jnp.where(exploring, dq.identity(dtype=dtype), anticipated),
+            anticipated=jnp.where(exploring, dq.identity(dtype=dtype), fit.anticipated.astype(dtype)),
             residual=jnp.where(exploring | done, state.residual, fit.residual.astype(dtype)),
             done=done,
             key=key,
         )
-        return tau, new
+        return tau, new, Decision(done=done, exploring=exploring)
 
     def record(state: State, pose_before: Array, tau: Array, pose_after: Array) -> State:
         """Store the observation (eq. 9) and re-explore if the model's prediction was poor."""
@@ -141,7 +215,7 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max: float) -> Controller:
             prim=mem.prim.at[i].set(tau),
             count=mem.count + 1,
         )
-        # Surprise: the achieved displacement against the model's own prediction lc(Ψ, w).
+        # Surprise: the achieved displacement against the model's own prediction.
         expected = dq.dist(dq.identity(dtype=pose_before.dtype), state.anticipated)
         error = dq.dist(state.anticipated, achieved)
         surprised = ~state.exploring & (error > cfg.surprise_ratio * expected) & (error > cfg.surprise_min)
@@ -154,4 +228,18 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max: float) -> Controller:
         # A held (done) trial keeps its state frozen.
         return jax.tree.map(lambda new, old: jnp.where(state.done, old, new), recorded, state)
 
-    return Controller(init, decide, record)
+    def summary(state: State) -> dict[str, Array]:
+        """The last control step's regression residual and the re-explorations granted."""
+        return {"residual": state.residual, "reexplored": state.reexplored}
+
+    def retarget(state: State) -> State:
+        """A new target: stop holding, and grant the re-exploration allowance afresh."""
+        return state._replace(done=jnp.zeros_like(state.done), reexplored=jnp.zeros_like(state.reexplored))
+
+    return Controller(init, decide, record, summary, retarget,
+                      explore_max=cfg.initial_explore + cfg.reexplore_max)
+
+
+def kmf_linear(cfg: ControllerConfig, n_joints: int, tau_max: float) -> Controller[State]:
+    """KMF-DQ's memory, neighbours, exploration and sub-goals with a linear local model (the ablation)."""
+    return kmfdq(cfg, n_joints, tau_max, local_model=linear_regression)

@@ -19,16 +19,19 @@ def _save(fig, path: Path) -> None:
     plt.close(fig)
 
 
+def _reached_by(r: dict, key: str = "done_step") -> tuple[np.ndarray, np.ndarray]:
+    """(primitives 0…horizon, fraction of trials that reached their target within each)."""
+    x = np.arange(r["dist_trace"].shape[1] + 1)
+    done_at = np.where(r["reached"], r[key], np.iinfo(np.int32).max)
+    return x, (done_at[None, :] <= x[:, None]).mean(axis=1)
+
+
 def success_curve(cfg, r: dict, path: Path) -> None:
     """Fraction of trials done vs. primitives spent, with the final position/orientation errors."""
     n, budget = r["reached"].size, cfg.trials.budget
-    h = r["dist_trace"].shape[1]
-    x = np.arange(h + 1)
-    done_at = np.where(r["reached"], r["done_step"], np.iinfo(np.int32).max)
-    done_ctrl = np.where(r["reached"], r["done_control_step"], np.iinfo(np.int32).max)
     fig, ax = plt.subplots(1, 3, figsize=(14, 4))
-    ax[0].step(x, [(done_at <= s).mean() for s in x], where="post", label="all primitives")
-    ax[0].step(x, [(done_ctrl <= s).mean() for s in x], where="post", label="control steps only")
+    ax[0].step(*_reached_by(r), where="post", label="all primitives")
+    ax[0].step(*_reached_by(r, "done_control_step"), where="post", label="control steps only")
     ax[0].axvline(budget, color="k", ls=":", lw=1, label=f"budget {budget}")
     ax[0].set(xlabel="primitives spent", ylabel="fraction of trials at target", ylim=(0, 1.02),
               title=f"{n} trials")
@@ -38,6 +41,19 @@ def success_curve(cfg, r: dict, path: Path) -> None:
     ax[1].set(xlabel="final position error (mm)", ylabel="trials", title="successes")
     ax[2].hist(np.rad2deg(r["ori_err_rad"][ok]), bins=20)
     ax[2].set(xlabel="final orientation error (deg)", title="successes")
+    _save(fig, path)
+
+
+def compare_curves(budget: int, runs: dict[str, dict], path: Path) -> None:
+    """Fraction of trials reached vs. primitives spent (exploration included), one curve per controller."""
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for name, r in runs.items():
+        ax.step(*_reached_by(r), where="post", label=name)
+    ax.axvline(budget, color="k", ls=":", lw=1, label=f"budget {budget}")
+    n = next(iter(runs.values()))["reached"].size
+    ax.set(xlabel="primitives spent", ylabel="fraction of trials at target", ylim=(0, 1.02),
+           title=f"{n} identical trials per controller")
+    ax.legend(loc="lower right")
     _save(fig, path)
 
 

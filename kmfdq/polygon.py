@@ -1,8 +1,8 @@
 """The polygon experiment (Section 5, Table 2, Figs. 3–6): reach target poses in order.
 
-The controller's memory is kept from one target to the next; only its done flag and its
-re-exploration allowance are reset when a new target is given. Joint angles are read from the
-simulator for Fig. 5 only.
+The controller's memory is kept from one target to the next: between targets the harness calls
+the controller's ``retarget`` (KMF-DQ: stop holding, a fresh re-exploration allowance). Joint
+angles are read from the simulator for Fig. 5 only.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from kmfdq import dq, quat, sweep
+from kmfdq import dq, registry, results, rollout, quat
 from kmfdq.config import PolygonConfig
 
 CHUNK = 10
@@ -24,9 +24,10 @@ def target_poses(cfg: PolygonConfig) -> jnp.ndarray:
     return dq.from_rt(r, pos.astype(r.dtype))
 
 
-def run(cfg: PolygonConfig) -> dict:
-    """Reaches each target in turn; returns per-target traces and results."""
-    ro = sweep.make_rollout(cfg.arm, cfg.primitive, cfg.controller, CHUNK, devices=1)  # one trial
+def run(cfg: PolygonConfig, controller: str = "kmfdq") -> dict:
+    """Reaches each target in turn with the named controller; returns per-target traces and results."""
+    ctrl = registry.build(controller, cfg)
+    ro = rollout.make_rollout(cfg.arm, cfg.primitive, ctrl, CHUNK, devices=1)  # one trial
     dtype = jnp.zeros(()).dtype
     arms = (jnp.asarray([cfg.arm.link_lengths], dtype), jnp.asarray([cfg.arm.link_masses], dtype))
     q0 = jnp.deg2rad(jnp.asarray([cfg.start_deg], dtype))
@@ -37,18 +38,17 @@ def run(cfg: PolygonConfig) -> dict:
     segments = []
     for target in target_poses(cfg):
         targets = target[None]
-        carry = carry._replace(stats=fresh, cstate=carry.cstate._replace(
-            done=jnp.zeros_like(carry.cstate.done), reexplored=jnp.zeros_like(carry.cstate.reexplored)))
+        carry = carry._replace(stats=fresh, cstate=ro.retarget(carry.cstate))
         traces = []
         while True:
             carry, trace, _ = ro.run_chunk(arms, targets, carry, cfg.budget)
             traces.append([np.asarray(x)[:, 0] for x in trace])
-            if bool(sweep.finished(carry.stats, cfg.budget)[0]):
+            if bool(rollout.finished(carry.stats, cfg.budget)[0]):
                 break
         st = jax.tree.map(lambda x: int(x[0]), carry.stats)
         n = st.steps
-        dist, tau, pose, qpos = (np.concatenate([t[j] for t in traces])[:n + 1] for j in range(4))
-        pos_err, ori_err = sweep.errors(carry.pose[:1], targets)
+        dist, tau, pose, qpos = (np.concatenate(x)[:n + 1] for x in zip(*traces))
+        pos_err, ori_err = results.errors(carry.pose[:1], targets)
         segments.append(dict(
             target=np.asarray(target), reached=st.done_step >= 0 and not st.nan, steps=n,
             control_steps=st.control_steps, dist=dist, tau=tau[:n], pose=pose[:n], qpos=qpos[:n],

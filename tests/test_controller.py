@@ -43,14 +43,14 @@ def test_explores_first_then_regresses():
     target = pose(0.3, [0.4, 0.2, 0.1])
     s = CTRL.init(jax.random.key(0), p)
     for i in range(CFG.initial_explore):
-        tau, s = DECIDE(s, p, target)
-        assert bool(s.exploring) and np.all(np.abs(np.asarray(tau)) <= CFG.explore_torque)
+        tau, s, d = DECIDE(s, p, target)
+        assert bool(s.exploring) and bool(d.exploring) and not bool(d.done) and np.all(np.abs(np.asarray(tau)) <= CFG.explore_torque)
         # A fake arm whose displacement is linear in the torque.
         p2 = dq.mul(p, pose(0.05 * tau[2], 0.01 * tau))
         s = RECORD(s, p, tau, p2)
     assert int(s.memory.count) == CFG.initial_explore
-    tau, s2 = DECIDE(s, p, target)
-    assert not bool(s2.exploring) and not bool(s2.done)
+    tau, s2, d = DECIDE(s, p, target)
+    assert not bool(s2.exploring) and not bool(s2.done) and not bool(d.exploring)
     assert np.all(np.isfinite(np.asarray(tau))) and np.all(np.abs(np.asarray(tau)) <= 10.0)
     assert int(s2.explore_left) == 0
 
@@ -59,8 +59,8 @@ def test_holds_at_target_and_freezes():
     p = pose(0.1, [0.5, 0.2, 0.0])
     s = CTRL.init(jax.random.key(1), p)
     near = dq.mul(p, pose(1e-4, [1e-4, 0, 0]))
-    tau, s = DECIDE(s, p, near)
-    assert bool(s.done) and np.all(np.asarray(tau) == 0)
+    tau, s, d = DECIDE(s, p, near)
+    assert bool(s.done) and bool(d.done) and np.all(np.asarray(tau) == 0)
     s2 = RECORD(s, p, tau, pose(1.0, [1.0, 1.0, 1.0]))
     assert int(s2.memory.count) == 0  # frozen: nothing recorded once done
 
@@ -106,5 +106,5 @@ def test_subgoal_is_capped_and_on_the_screw_path():
 def test_decide_vmaps_over_trials():
     ps = jax.vmap(lambda a: pose(a, [0.5, a, 0.0]))(jnp.linspace(0, 0.3, 5))
     s = jax.vmap(CTRL.init)(jax.random.split(jax.random.key(4), 5), ps)
-    tau, s2 = jax.jit(jax.vmap(CTRL.decide))(s, ps, ps[::-1])
-    assert tau.shape == (5, 3) and s2.memory.start.shape == (5, 16, 8)
+    tau, s2, d = jax.jit(jax.vmap(CTRL.decide))(s, ps, ps[::-1])
+    assert tau.shape == (5, 3) and s2.memory.start.shape == (5, 16, 8) and d.done.shape == (5,)

@@ -3,13 +3,14 @@
 import json
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 import yaml
 
-from kmfdq import config, dq, sweep
-from kmfdq.controller import Controller, kmfdq
+from kmfdq import config, dq, results, study, sweep, trials
+from kmfdq.controller import Controller, Decision, kmfdq
 
 ROOT = Path(__file__).resolve().parents[1]
 import sys
@@ -62,6 +63,7 @@ def test_same_config_same_metrics(small_run):
     cfg_path, out, m = small_run
     m2 = robustness.main(["--config", str(cfg_path), "--out", str(out.parent / "again")])
     m.pop("wall_s"), m2.pop("wall_s")
+    assert m["summary"].keys() == {"residual", "reexplored"}
     assert m == m2
 
 
@@ -123,7 +125,7 @@ def test_finished_trials_are_not_stepped(hundred):
 
 def test_lane_batches_pack_every_running_trial_once():
     running = np.array([[1, 0, 1, 1, 0, 1, 1], [0, 0, 0, 0, 0, 0, 1]], bool)  # 2 devices, blocks of 7
-    batches = sweep._lane_batches(running, 2)
+    batches = sweep.lane_batches(running, 2)
     assert [b.shape for b in batches] == [(2, 2)] * 3  # device 0 has 5 running: 3 batches of 2 lanes
     idx = np.stack(batches, axis=1).reshape(2, -1)
     np.testing.assert_array_equal(idx[0], [0, 2, 3, 5, 6, 7])  # in order, padded with 7 (= block: dropped)
@@ -135,20 +137,60 @@ def test_nan_trial_is_marked_and_leaves_others_untouched(tiny_run):
     good = kmfdq(cfg.controller, n_joints=3, tau_max=cfg.arm.torque_limit)
 
     def decide(state, pose, target):
-        tau, state = good.decide(state, pose, target)
+        tau, state, decision = good.decide(state, pose, target)
         poison = dq.translation(target)[0] > 0  # trials with targets at x > 0: the torque turns NaN
-        return jnp.where(poison, jnp.nan, tau), state
+        return jnp.where(poison, jnp.nan, tau), state, decision
 
-    bad = Controller(good.init, decide, good.record)
+    bad = good._replace(decide=decide)
     r_good, r_bad = tiny_run, sweep.run(cfg, controller=bad)
     poisoned = np.asarray(dq.translation(r_bad["target"]))[:, 0] > 0
     assert poisoned.any() and (~poisoned).any()
-    assert np.all(r_bad["reason"][poisoned] == sweep.REASONS.index("nan"))
+    assert np.all(r_bad["reason"][poisoned] == results.Reason.NAN)
     assert not np.any(r_bad["reached"][poisoned])
     for key in ("steps", "reason", "final_pose", "dist_trace"):
         np.testing.assert_array_equal(r_good[key][~poisoned], r_bad[key][~poisoned], err_msg=key)
-    m = sweep.metrics(cfg, r_bad)
+    m = results.metrics(cfg.trials.budget, r_bad)
     assert m["failures"]["nan"] == int(poisoned.sum())
+
+
+def test_any_controller_state_runs_through_the_harness(tiny_run):
+    # A controller whose whole state is a PRNG key: random torques, never done, never exploring.
+    def init(key, pose):
+        return key
+
+    def decide(key, pose, target):
+        key, sub = jax.random.split(key)
+        tau = jax.random.uniform(sub, (3,), pose.dtype, -1, 1)
+        return tau, key, Decision(done=jnp.zeros((), bool), exploring=jnp.zeros((), bool))
+
+    rand = Controller(init, decide, lambda key, before, tau, after: key, lambda key: {})
+    cfg = config.from_dict(config.SweepConfig, TINY)
+    r = study.run(cfg, controller=rand, progress=False)
+    assert r.metrics["success_rate"] == 0 and r.metrics["controller"] == "custom"
+    assert np.all(r.arrays["reason"] == results.Reason.BUDGET)
+    assert r.metrics["failures"] == {"budget": 8, "nan": 0, "over_budget_with_exploration": 0}
+    assert np.all(r.arrays["steps"] == 3) and np.all(r.arrays["control_steps"] == 3)
+    assert r.arrays["dist_trace"].shape == (8, 3) and r.metrics["summary"] == {}
+    # The torques sent are the key's draws, in order: the harness passed the state through untouched.
+    key = jax.random.key_data(trials.sample(cfg, jnp.arange(8)).key)
+    for i in (0, 5):
+        k = jax.random.wrap_key_data(key[i])
+        for step in range(3):
+            k, sub = jax.random.split(k)
+            np.testing.assert_array_equal(r.arrays["tau_trace"][i, step], jax.random.uniform(sub, (3,), r.arrays["tau_trace"].dtype, -1, 1))
+
+
+def test_python_entry_point_writes_a_run_directory(tmp_path, small_run):
+    import kmfdq
+
+    cfg_path, out, m = small_run
+    r = kmfdq.run(cfg_path, out=tmp_path / "api", progress=False)
+    assert r.path == tmp_path / "api" and (r.path / "metrics.json").is_file()
+    saved = json.loads((r.path / "metrics.json").read_text())
+    assert saved["success_rate"] == r.metrics["success_rate"] == m["success_rate"]
+    with np.load(r.path / "arrays.npz") as a:
+        assert set(a.files) == set(r.arrays)
+        np.testing.assert_array_equal(a["done_step"], r.arrays["done_step"])
 
 
 SHARDED = """

@@ -1,9 +1,9 @@
 """``--host-devices N``: split a CPU host into N XLA devices, one per core by default.
 
-XLA fixes the CPU device count when JAX starts, so ``apply`` runs before ``import jax``. The trial
-axis of a sweep is split over every device, so N devices use N cores; each device steps the same
-lane batches, so results depend on N only through float32 round-off (the README's reproducibility
-note). On a GPU host the GPUs are the devices and this changes nothing. A device count already set
+XLA fixes the CPU device count when JAX starts, so ``apply`` runs before ``import jax`` (this
+module imports nothing of JAX). The trial axis of a sweep is split over every device, so N devices
+use N cores; each device steps the same lane batches, so results depend on N only through float32
+round-off (the README's reproducibility note). On a GPU host the GPUs are the devices and this changes nothing. A device count already set
 in XLA_FLAGS (``--xla_force_host_platform_device_count``) wins.
 """
 

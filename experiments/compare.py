@@ -1,0 +1,43 @@
+"""Controllers compared on identical trials (a thin CLI over ``kmfdq.compare``).
+
+    python experiments/compare.py --config configs/compare.yaml --out runs/compare
+
+Writes ``<out>/<controller>/`` run directories, ``compare.json``, ``compare.md`` and ``compare.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from kmfdq import host_devices
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--config", default="configs/compare.yaml", help="YAML compare config")
+    ap.add_argument("--out", default=None, help="output directory (default: runs/compare-<timestamp>)")
+    ap.add_argument("--overwrite", action="store_true", help="replace an existing output directory")
+    ap.add_argument("--host-devices", type=int, default=None,
+                    help="XLA CPU devices to split the trials over (default: one per core; read at start-up)")
+    args = ap.parse_args(argv)
+
+    import time
+
+    from kmfdq import compile_cache, config, report, rundir, study
+
+    cfg = study.load(args.config, config.CompareConfig)  # validated before any JAX work
+    compile_cache.enable()
+    t0 = time.perf_counter()
+    out = args.out or rundir.default("compare")
+    runs = study.compare(cfg, out=out, overwrite=args.overwrite)
+    metrics = {k: r.metrics for k, r in runs.items()}
+    print(report.compare_table(metrics))
+    print(f"wall time {time.perf_counter() - t0:.1f} s for {len(runs)} controllers (compile included); "
+          f"output: {out}")
+    return metrics
+
+
+if __name__ == "__main__":
+    host_devices.apply(sys.argv)
+    main()

@@ -1,0 +1,42 @@
+"""Controllers by name: the values of the controller contract that a study can run.
+
+``build(name, cfg)`` makes the named controller from a study config and caches it on the config
+sections it depends on, so studies that differ in other settings (trial count, seed, budget)
+share one controller value and hence one compiled program. ``model_based`` is the one controller
+that knows the arm: it gets the *nominal* arm of the config, never a trial's actual one.
+"""
+
+from __future__ import annotations
+
+import functools
+
+from kmfdq.config import CONTROLLERS, ArmConfig, BaselinesConfig, ControllerConfig, PrimitiveConfig
+from kmfdq.controller import Controller
+
+N_JOINTS = 3
+
+
+def build(name: str, cfg) -> Controller:
+    """The controller ``name`` (one of ``config.CONTROLLERS``) with the settings of a study config."""
+    if name not in CONTROLLERS:
+        raise ValueError(f"unknown controller {name!r}; expected one of {list(CONTROLLERS)}")
+    return _build(name, cfg.controller, cfg.baselines, cfg.arm, cfg.primitive)
+
+
+@functools.lru_cache(maxsize=32)
+def _build(name: str, ctrl: ControllerConfig, baselines: BaselinesConfig, arm_cfg: ArmConfig,
+           prim_cfg: PrimitiveConfig) -> Controller:
+    tau = arm_cfg.torque_limit
+    if name == "kmfdq":
+        from kmfdq.controller import kmfdq
+        return kmfdq(ctrl, N_JOINTS, tau)
+    if name == "kmf_linear":
+        from kmfdq.controller import kmf_linear
+        return kmf_linear(ctrl, N_JOINTS, tau)
+    if name == "broyden":
+        from kmfdq.broyden import broyden
+        return broyden(ctrl, baselines.broyden, N_JOINTS, tau)
+    if name == "model_based":
+        from kmfdq.model_based import model_based
+        return model_based(ctrl, baselines.model_based, arm_cfg, prim_cfg)
+    raise AssertionError(name)  # config.CONTROLLERS lists a name this module does not build

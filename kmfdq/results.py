@@ -1,0 +1,94 @@
+"""A study's per-trial arrays and their summary metrics: reached, steps, errors, failure reasons."""
+
+from __future__ import annotations
+
+import enum
+
+import numpy as np
+
+from kmfdq import dq, quat
+
+
+class Reason(enum.IntEnum):
+    """How a trial ended, as stored per trial in the arrays (``reason``)."""
+
+    SUCCESS = 0  # the controller held within σ of the target
+    BUDGET = 1  # the control budget (or the trace's horizon) ran out first
+    NAN = 2  # the simulation or the controller produced a non-finite pose
+
+
+REASONS = tuple(r.name.lower() for r in Reason)
+
+# The arrays the harness writes itself; a controller's summary entries may not reuse these names.
+HARNESS_ARRAYS = ("q_start", "q_target", "link_lengths", "link_masses", "target", "final_pose", "steps",
+                  "control_steps", "done_step", "done_control_step", "reached", "reason", "pos_err_m",
+                  "ori_err_rad", "final_dist", "dist_trace", "tau_trace", "pose_trace", "qpos_trace",
+                  "lane_steps")
+
+
+def errors(pose, target) -> tuple[np.ndarray, np.ndarray]:
+    """Final position error (m) and orientation error (rad) between poses."""
+    pos = np.linalg.norm(np.asarray(dq.translation(pose) - dq.translation(target)), axis=-1)
+    ori = np.asarray(quat.angle(quat.mul(quat.conj(dq.rotation(pose)), dq.rotation(target))))
+    return pos, ori
+
+
+def collect(trials, targets, stats, pose, final_dist, traces, summary: dict, lane_steps: int) -> dict:
+    """The run's per-trial numpy arrays (see ``HARNESS_ARRAYS``) plus the controller's summary entries.
+
+    Every argument holds the same n trials: the draws, target poses, the rollout's ``Stats``, final
+    poses and their distance to the targets, the traces ``(dist, tau, pose, qpos)`` (n, horizon, ...)
+    and the controller's ``summary`` (name → (n,)).
+    """
+    clash = sorted(set(summary) & set(HARNESS_ARRAYS))
+    if clash:
+        raise ValueError(f"controller summary entries {clash} clash with the harness's own arrays")
+    st = {k: np.asarray(v) for k, v in stats._asdict().items()}
+    pose, target = np.asarray(pose), np.asarray(targets)
+    pos_err, ori_err = errors(pose, target)
+    reached = st["done_step"] >= 0
+    reason = np.where(reached, Reason.SUCCESS, np.where(st["nan"], Reason.NAN, Reason.BUDGET))
+    dist, tau, poses, qpos = traces
+    return dict(
+        q_start=np.asarray(trials.q_start), q_target=np.asarray(trials.q_target),
+        link_lengths=np.asarray(trials.link_lengths), link_masses=np.asarray(trials.link_masses),
+        target=target, final_pose=pose,
+        steps=st["steps"], control_steps=st["control_steps"],
+        done_step=st["done_step"], done_control_step=st["done_control_step"],
+        reached=reached, reason=reason.astype(np.int64),
+        pos_err_m=pos_err, ori_err_rad=ori_err,
+        final_dist=final_dist,
+        dist_trace=dist, tau_trace=tau, pose_trace=poses, qpos_trace=qpos,
+        lane_steps=np.asarray(lane_steps),  # primitives stepped by all lanes, empty ones included
+        **{k: np.asarray(v) for k, v in summary.items()},
+    )
+
+
+def metrics(budget: int, r: dict) -> dict:
+    """Summary metrics of a run (success counts every primitive; the *_control_steps one only control).
+
+    ``summary`` holds the mean over trials of each of the controller's summary entries.
+    """
+    ok = r["reached"] & (r["done_step"] <= budget)
+    ok_ctrl = r["reached"] & (r["done_control_step"] <= budget)
+    steps = r["done_step"][ok]
+    med = lambda x: float(np.median(x)) if x.size else None
+    p90 = lambda x: float(np.percentile(x, 90)) if x.size else None
+    failures = {r_.name.lower(): int(np.sum(r["reason"] == r_)) for r_ in Reason if r_ != Reason.SUCCESS}
+    # Reached, but only after spending more than the budget on primitives (exploration included).
+    failures["over_budget_with_exploration"] = int(np.sum(r["reached"] & ~ok))
+    return dict(
+        trials=int(r["reached"].size),
+        budget=budget,
+        success_rate=float(ok.mean()),
+        success_rate_control_steps=float(ok_ctrl.mean()),
+        steps_median=med(steps),
+        steps_p90=p90(steps),
+        control_steps_median=med(r["done_control_step"][ok_ctrl]),
+        pos_err_mm_median=med(1000 * r["pos_err_m"][ok]),
+        ori_err_deg_median=med(np.rad2deg(r["ori_err_rad"][ok])),
+        pos_err_mm_max=float(np.max(1000 * r["pos_err_m"][ok])) if ok.any() else None,
+        ori_err_deg_max=float(np.rad2deg(np.max(r["ori_err_rad"][ok]))) if ok.any() else None,
+        summary={k: float(np.mean(v)) for k, v in r.items() if k not in HARNESS_ARRAYS},
+        failures=failures,
+    )

@@ -1,0 +1,94 @@
+"""The Python entry point: config → study → metrics, arrays, and (optionally) a run directory.
+
+    import kmfdq
+    result = kmfdq.run("configs/robustness.yaml", out="runs/robustness")
+    result.metrics["success_rate"], result.arrays["done_step"]
+
+``run`` takes a config (a path, a dict or a :class:`~kmfdq.config.SweepConfig`) and a controller
+(a name of ``config.CONTROLLERS``, any :class:`~kmfdq.controller.Controller`, or None for
+KMF-DQ). ``compare`` runs several controllers on identical trials. The CLIs in ``experiments/``
+are thin wrappers over these two functions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from kmfdq import config, registry, report, results, rundir, sweep
+from kmfdq.config import CompareConfig, SweepConfig
+from kmfdq.controller import Controller
+
+
+@dataclasses.dataclass(frozen=True)
+class Result:
+    """One study's outcome: ``metrics`` (the metrics.json dict), ``arrays`` (the arrays.npz contents)."""
+
+    config: SweepConfig
+    metrics: dict
+    arrays: dict
+    path: Path | None = None  # the run directory, when one was written
+
+
+def load(cfg_or_path: Any, cls: type = SweepConfig):
+    """A validated config from a path, a plain dict, or a config object (returned as it is)."""
+    if isinstance(cfg_or_path, cls):
+        return cfg_or_path
+    if isinstance(cfg_or_path, dict):
+        return config.from_dict(cls, cfg_or_path)
+    if isinstance(cfg_or_path, (str, Path)):
+        return config.load(cfg_or_path, cls)
+    raise TypeError(f"expected a config path, dict or {cls.__name__}, got {type(cfg_or_path).__name__}")
+
+
+def run(cfg_or_path: Any, controller: str | Controller | None = None, out: str | Path | None = None,
+        progress: bool = True, overwrite: bool = False) -> Result:
+    """Runs one study; writes a run directory (config, metrics, arrays, success figure) when ``out`` is given.
+
+    The config is validated and the run directory claimed before any JAX work, so a bad config or an
+    existing run directory (without ``overwrite``) stops at once.
+    """
+    cfg = load(cfg_or_path)
+    path = rundir.create(out, "robustness", overwrite) if out is not None else None
+    name = controller if isinstance(controller, str) else ("kmfdq" if controller is None else "custom")
+    ctrl = registry.build(name, cfg) if isinstance(controller, str) or controller is None else controller
+    t0 = time.perf_counter()
+    arrays = sweep.run(cfg, progress=report.print_progress if progress else None, controller=ctrl)
+    m = {"controller": name, **results.metrics(cfg.trials.budget, arrays),
+         "wall_s": time.perf_counter() - t0, "devices": sweep.device_count()}
+    if path is not None:
+        from kmfdq import plots  # matplotlib only when figures are written
+
+        rundir.save(path, cfg, m, arrays)
+        plots.success_curve(cfg, arrays, path / "success.png")
+    return Result(cfg, m, arrays, path)
+
+
+def compare(cfg_or_path: Any, out: str | Path | None = None, progress: bool = True,
+            overwrite: bool = False) -> dict[str, Result]:
+    """Runs each controller of a :class:`~kmfdq.config.CompareConfig` on the same trials.
+
+    Same seed, so the same starts, targets, arms and controller keys for every controller. With
+    ``out``: ``out/<controller>/`` run directories, ``compare.json`` (controller → metrics),
+    ``compare.md`` (a table) and ``compare.png`` (fraction reached vs primitives spent).
+    """
+    cfg = load(cfg_or_path, CompareConfig)
+    path = rundir.create(out, "compare", overwrite) if out is not None else None
+    study = cfg.study()
+    runs = {}
+    for name in cfg.controllers:
+        if progress:
+            print(f"{name}:", flush=True)
+        runs[name] = run(study, name, None if path is None else path / name, progress)
+    if path is not None:
+        from kmfdq import plots
+
+        metrics = {k: r.metrics for k, r in runs.items()}
+        (path / "config.yaml").write_text(rundir.config_yaml(cfg))
+        (path / "compare.json").write_text(json.dumps(metrics, indent=2) + "\n")
+        (path / "compare.md").write_text(report.compare_table(metrics) + "\n")
+        plots.compare_curves(study.trials.budget, {k: r.arrays for k, r in runs.items()}, path / "compare.png")
+    return runs

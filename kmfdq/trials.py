@@ -1,0 +1,50 @@
+"""What the harness draws for each trial: starts, targets (as joint angles), arms, controller keys.
+
+Joint angles live here and in the simulator only; a controller receives the poses they give.
+Trial ``i`` draws everything from ``fold_in(key(seed), i)``, so what it draws does not depend on
+the batch it runs in.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from kmfdq.config import SweepConfig
+
+Array = jnp.ndarray
+
+
+class Trials(NamedTuple):
+    """Per-trial draws (leading axis: trials)."""
+
+    q_start: Array  # (B, n)
+    q_target: Array  # (B, n)
+    link_lengths: Array  # (B, n)
+    link_masses: Array  # (B, n)
+    key: Array  # (B,) controller keys
+
+
+def sample(cfg: SweepConfig, indices: Array, dtype=None) -> Trials:
+    """Starts, targets, arm variations and controller keys of trials ``indices``."""
+    dtype = dtype or jnp.zeros(()).dtype
+    t, a = cfg.trials, cfg.arm
+    seed_key = jax.random.key(cfg.seed)
+    deg = lambda v: jnp.deg2rad(jnp.asarray(v, dtype))
+
+    def one(i):
+        ks = jax.random.split(jax.random.fold_in(seed_key, i), 5)
+        q0 = jax.random.uniform(ks[0], (3,), dtype, deg(t.start_low_deg), deg(t.start_high_deg))
+        if t.target_offset_deg is None:
+            q1 = jax.random.uniform(ks[1], (3,), dtype, deg(t.target_low_deg), deg(t.target_high_deg))
+        else:
+            off = jax.random.uniform(ks[1], (3,), dtype, -1, 1) * deg(t.target_offset_deg)
+            q1 = q0 + off
+        spread = lambda k, s: 1 + s * jax.random.uniform(k, (3,), dtype, -1, 1)
+        lengths = jnp.asarray(a.link_lengths, dtype) * spread(ks[2], a.link_length_spread)
+        masses = jnp.asarray(a.link_masses, dtype) * spread(ks[3], a.link_mass_spread)
+        return Trials(q0, q1, lengths, masses, ks[4])
+
+    return jax.vmap(one)(indices)
