@@ -133,12 +133,16 @@ def from_tangent(y: Array) -> Array:
     return dq.from_rt(r, 2 * y[..., 3:])
 
 
-def lstsq(a: Array, y: Array, ridge: float = 1e-6) -> Array:
-    """argmin_x |a·x − y|² + λ|x|² for a (m, n), y (m, ...), with λ = ridge·tr(aᵀa)/n (finite if rank-deficient)."""
-    g = a.T @ a
+def ridge_solve(g: Array, rhs: Array, ridge: float = 1e-6) -> Array:
+    """(g + λI)⁻¹·rhs for a Gram matrix g (n, n), λ = ridge·tr(g)/n: finite when g is singular."""
     n = g.shape[-1]
     lam = ridge * jnp.trace(g) / n + jnp.finfo(g.dtype).tiny / jnp.finfo(g.dtype).eps
-    return jnp.linalg.solve(g + lam * jnp.eye(n, dtype=g.dtype), a.T @ y)
+    return jnp.linalg.solve(g + lam * jnp.eye(n, dtype=g.dtype), rhs)
+
+
+def lstsq(a: Array, y: Array, ridge: float = 1e-6) -> Array:
+    """argmin_x |a·x − y|² + λ|x|² for a (m, n), y (m, ...) (``ridge_solve`` of the normal equations)."""
+    return ridge_solve(a.T @ a, a.T @ y, ridge)
 
 
 def linear_regression(desired, psi, a, tau_max) -> LocalFit:

@@ -8,6 +8,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from kmfdq import controller, dq, quat
 from kmfdq.config import ControllerConfig
@@ -23,18 +24,22 @@ def pose(angle, t):
     return dq.from_rt(quat.from_axis_angle(jnp.array([0.0, 0.0, 1.0]), angle), jnp.asarray(t, jnp.float32))
 
 
-def test_controller_module_imports_no_simulator():
-    tree = ast.parse((ROOT / "kmfdq" / "controller.py").read_text())
+@pytest.mark.parametrize("module", ["controller", "broyden"])
+def test_pose_only_controller_modules_import_no_simulator(module):
+    # KMF-DQ, its kmf_linear ablation (both in controller.py) and Broyden see poses only.
+    tree = ast.parse((ROOT / "kmfdq" / f"{module}.py").read_text())
     names = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             names |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom):
             names |= {f"{node.module}.{a.name}" for a in node.names} | {node.module}
-    banned = ("mujoco", "kmfdq.arm", "kmfdq.primitives", "kmfdq.sweep", "kmfdq.polygon")
+    banned = ("mujoco", "kmfdq.arm", "kmfdq.primitives", "kmfdq.sweep", "kmfdq.polygon", "kmfdq.rollout",
+              "kmfdq.trials", "kmfdq.registry", "kmfdq.study", "kmfdq.model_based")
     assert not [n for n in names if n.startswith(banned) or n in {"kmfdq.arm", "kmfdq.primitives"}], names
     # And at run time: importing the controller loads no simulator.
-    code = "import sys, kmfdq.controller; bad = [m for m in sys.modules if m.startswith(('mujoco', 'kmfdq.arm', 'kmfdq.primitives'))]; assert not bad, bad"
+    code = (f"import sys, kmfdq.{module}; bad = [m for m in sys.modules if m.startswith(('mujoco', 'kmfdq.arm', "
+            "'kmfdq.primitives', 'kmfdq.rollout', 'kmfdq.model_based'))]; assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
 
 
