@@ -134,11 +134,13 @@ class ModelBasedConfig:
     """The model-based baseline (``kmfdq.model_based``): IK and dynamics on the nominal arm (``arm``)."""
 
     ik_iters: int = 20  # damped Gauss-Newton iterations of the pose IK per step (warm-started)
-    ik_starts: int = 16  # joint-space starts of the IK when a trial begins (best one kept)
+    ik_starts: int = 16  # joint-space IK starts of the first pose and of every target (best kept)
+    shoot: int = 2  # corrections of the planned torque per step by a simulated primitive on the nominal arm
 
     def validate(self, key: str) -> None:
         _check(self.ik_iters >= 1, f"{key}.ik_iters", "≥ 1 IK iterations")
         _check(self.ik_starts >= 1, f"{key}.ik_starts", "≥ 1 IK starts")
+        _check(self.shoot >= 0, f"{key}.shoot", "≥ 0 corrections")
 
 
 @dataclasses.dataclass(frozen=True)
