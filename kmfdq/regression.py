@@ -18,13 +18,14 @@ so to second order the squared error is the plain Euclidean norm in the 6 tangen
 t/2 itself rather than the dual half u/2 of :func:`kmfdq.dq.log`: lc's translation Σ wᵢtᵢ (eq. 13) and
 dist's translation term |Δt|²/4 are *exactly* linear/quadratic in w, whereas u differs from t by
 O(θ·|t|) screw terms, so the (ω/2, t/2) model is exact in translation and only approximates the
-rotation product (``experiments/bench_regression.py`` measures both: on its 1,000 problems the
-(ω/2, t/2) guess has half the initial residual, median 1.2e-3 vs 2.4e-3, and is better in 87%). The least-squares problem
+rotation product (``experiments/bench_regression.py`` measures both: the (ω/2, t/2) guess starts
+closer in most problems, its median initial residual about half the other's). The least-squares problem
 Ψw ≈ y gets a tiny ridge term (1e-7·tr ΨᵀΨ/k), so repeated or identity observations (rank-deficient
 Ψ) still give a finite guess.
 
-Solver. ``optax.lbfgs`` (``scale_by_lbfgs`` + zoom line search) inside one bounded
-``lax.while_loop``, in preconditioned coordinates w = w_start + P·z with P = (2ΨᵀΨ)^(-1/2) (the tangent
+Solver. One ``lax.while_loop`` of at most ``max_iter`` iterations (:func:`_solve`) serves free and
+torque-bounded problems: optax's ``scale_by_lbfgs`` and zoom line search (the parts of
+``optax.lbfgs``), in preconditioned coordinates w = w_start + P·z with P = (2ΨᵀΨ)^(-1/2) (the tangent
 model's Hessian; eigenvalues clamped at 1e-5·max in float32, 1e-9·max in float64). In z the Hessian
 is ≈ I: the first L-BFGS step is a Newton step from the guess and the line search nearly always
 accepts the unit step. The loop evaluates dist² in a lean closed form (:func:`_objective_loop`,
@@ -41,22 +42,25 @@ far better resolved (its round-off in z was measured ≤ 0.7·eps·s), so the so
 neither lower F beyond noise nor halve |∇_z F|, or at ``max_iter``. Below the value's round-off the
 zoom line search must judge steps by slopes: its approximate-Wolfe switch (``approx_dec_rtol``) is set
 to the round-off of F, and a step may raise F by at most noise. A step beyond that is undone and
-L-BFGS restarted. Measured on 1,000 problems: float32 answers lie within 7e-5 (max |Δw|) of the
-float64 ones, and float64 matches SLSQP to 1e-17. Under ``vmap`` the loop runs until the slowest
+L-BFGS restarted. ``bench_regression`` measures how close float32 answers lie to float64 ones and
+float64 ones to SLSQP's (the tests bound both). Under ``vmap`` the loop runs until the slowest
 problem stops; stopped problems get a zero search direction so their line search ends at once.
 
 Torque bounds. Optional ``|A·w|_j ≤ τ_max_j`` (A is (n_joints, k); actuators saturate) are handled as
-hard linear constraints by a primal active-set method around the same L-BFGS: the start is the guess
-scaled back into the polytope (w = 0 is always feasible for τ ≥ 0); each step is the L-BFGS direction
-projected onto the face of the working set, cut at the first constraint it would cross (ratio test;
-that constraint then joins the working set); when a face is solved, the constraint with the most
+hard linear constraints by a primal active-set method in that loop; a free problem is the case
+with no constraint rows (an empty working set, so the face is the whole space and the step is the
+plain L-BFGS one). The start is the guess scaled back into the polytope (w = 0 is always feasible for
+τ ≥ 0); each step is the L-BFGS direction projected onto the face of the working set, cut at the
+first constraint it would cross (ratio test; that constraint then joins the working set), and the
+line search may shorten it but not extend it (without bounds it may, as in ``optax.lbfgs``). L-BFGS
+restarts whenever the working set changes. When a face is solved, the constraint with the most
 negative KKT multiplier leaves (if beyond round-off), else the KKT conditions hold and the solve
 ends. Why not a penalty: a quadratic penalty respects the bound only as its weight goes to infinity,
 and an augmented Lagrangian (tried first) needs large weights when several bounds are active, which
 in float32 stalled the line search: ~2% of 200 test problems never converged and others ended with
 1e-4–1e-3 relative violations and up to ~60 iterations. The active-set iterates are feasible at
 *every* iteration (also at ``max_iter``), so the returned w satisfies the bound up to the round-off of
-A·w (measured relative excess ≤ 3e-6 in float32, 9e-15 in float64), and bounded problems take about as
+A·w (``bench_regression`` reports the relative excess), and bounded problems take about as
 few iterations as free ones. The controller may still clip b as a safety net.
 
 Gradients. The loop runs on ``stop_gradient`` inputs; w is attached to (q_d, Q, A, τ) by implicit
@@ -235,86 +239,67 @@ def _setup(q_d, Q, w_start):
     return L, P
 
 
-def _solve_free(q_d, Q, w0, max_iter, tol):
-    """Unbounded: optax.lbfgs (zoom line search) in z. Returns (w, iterations, converged)."""
+def _face(n_z, W):
+    """The face of working set W: (project, λ) with project(g) its tangent part and λ(g) the
+    multipliers with Σ_W λ_j n_j = −g on span N_W (λ_j = 0 off W).
+
+    Modified Gram–Schmidt over the (≤ 2n, unrolled) working rows — elementwise work, where a
+    batched pseudo-inverse costs a LAPACK call per problem; a row within sqrt(eps) of the span
+    of the earlier ones (e.g. −n beside n) is dependent and gets λ = 0. With no rows (m = 0) the
+    face is the whole space: project is the identity and λ is empty.
+    """
+    m, k = n_z.shape
+    if not m:
+        return (lambda g: g), (lambda g: jnp.zeros((0,), g.dtype))
+    dep_tol = jnp.sqrt(jnp.finfo(n_z.dtype).eps)
+    qs, R = [], [[None] * m for _ in range(m)]
+    for j in range(m):
+        v = jnp.where(W[j], n_z[j], 0)
+        for i, q in enumerate(qs):
+            R[i][j] = q @ v
+            v = v - R[i][j] * q
+        nv = jnp.linalg.norm(v)
+        keep = W[j] & (nv > dep_tol)
+        R[j][j] = jnp.where(keep, nv, 0)
+        qs.append(jnp.where(keep, v / jnp.where(keep, nv, 1), 0))
+    Qm = jnp.stack(qs)  # (m, k), zero rows for dropped ones
+    proj = jnp.eye(k, dtype=n_z.dtype) - Qm.T @ Qm
+
+    def lam_fn(g):
+        c = -(Qm @ g)
+        lam = [None] * m
+        for j in reversed(range(m)):  # back substitution in R λ = c
+            acc = c[j]
+            for l in range(j + 1, m):
+                acc = acc - R[j][l] * lam[l]
+            lam[j] = jnp.where(R[j][j] > 0, acc / jnp.where(R[j][j] > 0, R[j][j], 1), 0)
+        return jnp.stack(lam)
+
+    return (lambda g: proj @ g), lam_fn
+
+
+def _solve(q_d, Q, rows, w0, max_iter, tol):
+    """min_w dist² subject to normals·w ≤ offset on the bounded rows (see the module docstring).
+
+    One loop for both cases: with m = 0 rows (unbounded) the working set stays empty, the face is
+    the whole space and the step is the plain L-BFGS one, uncapped. The m > 0 parts (feasible start,
+    ratio test, working-set changes) are Python branches on the static m. Returns (w, multipliers
+    in w units (m,), working set (m,) bool, iterations, converged).
+    """
     dtype = Q.dtype
     eps = jnp.finfo(dtype).eps
     s = 1 + jnp.linalg.norm(dq.translation(q_d))
     f_atol = (eps * s) ** 2
     g_noise = _G_NOISE * tol * s
-    L, P = _setup(q_d, Q, w0)
-
-    def make_opt(approx_dec_rtol=1e-6):
-        return optax.lbfgs(memory_size=_MEMORY, linesearch=_linesearch(approx_dec_rtol))
-
-    opt = make_opt()
-
-    def fresh(z, value, grad):
-        """A restarted L-BFGS state that already holds the objective's value and gradient at z."""
-        return optax.tree.set(opt.init(z), value=value, grad=grad)
-
-    class Carry(NamedTuple):
-        z: Array
-        state: optax.OptState  # holds the value and gradient of L at z
-        it: Array
-        stall: Array
-        done: Array
-
-    def cond(c):
-        return ~c.done & (c.it < max_iter)
-
-    def body(c):
-        # The value and gradient at z come from the previous line search (or the restart), as
-        # optax.value_and_grad_from_state would fetch them; we carry them ourselves because under
-        # vmap that helper's fallback lax.cond turns into a select that always re-evaluates L.
-        value = optax.tree.get(c.state, "value")
-        grad = optax.tree.get(c.state, "grad")
-        # Under vmap the body also runs (masked) for problems that already stopped; a zero
-        # direction makes their line search end after one trial instead of failing for
-        # _LS_STEPS steps at a converged point, which would hold up the whole batch.
-        grad_in = jnp.where(cond(c), grad, 0)
-        noise = _noise(value, s, tol)
-        updates, state = make_opt(_rtol(noise, value)).update(
-            grad_in, c.state, c.z, value=value, grad=grad_in, value_fn=L)
-        z_new = optax.apply_updates(c.z, updates)
-        v_new = optax.tree.get(state, "value")
-        g_new = optax.tree.get(state, "grad")
-        improved = _accept(value, v_new, z_new, noise)
-        # A failed line search may step uphill; then restart L-BFGS from the current point.
-        z_new = jnp.where(improved, z_new, c.z)
-        v = jnp.where(improved, v_new, value)
-        g = jnp.where(improved, g_new, grad)
-        state = _select(improved, state, fresh(c.z, value, grad))
-        g_norm = jnp.linalg.norm(g)
-        progress = improved & ((value - v_new > noise) | (g_norm <= 0.5 * jnp.linalg.norm(grad)))
-        stall = jnp.where(progress, 0, c.stall + 1)
-        done = (stall >= _PATIENCE) | (g_norm <= g_noise) | (v <= f_atol)
-        return Carry(z_new, state, c.it + 1, stall, done)
-
-    z0 = jnp.zeros_like(w0)
-    v0, g0 = jax.value_and_grad(L)(z0)
-    zero = jnp.zeros((), jnp.int32)
-    out = lax.while_loop(cond, body, Carry(z0, fresh(z0, v0, g0), zero, zero, jnp.asarray(False)))
-    return w0 + P @ out.z, out.it, out.done
-
-
-def _solve_bounded(q_d, Q, rows, w0, max_iter, tol):
-    """|A·w| ≤ τ: a primal active-set method around L-BFGS (see the module docstring).
-
-    Returns (w, multipliers in w units (2n,), working set (2n,) bool, iterations, converged).
-    """
-    dtype = Q.dtype
-    eps = jnp.finfo(dtype).eps
-    k = Q.shape[0]
-    s = 1 + jnp.linalg.norm(dq.translation(q_d))
-    g_noise = _G_NOISE * tol * s
     normals, offset, bounded = rows
+    m = normals.shape[0]
 
     # A feasible start: the guess pulled back towards 0 (always feasible, τ ≥ 0) onto the polytope.
-    rate0 = normals @ w0
-    hit0 = bounded & (rate0 > offset)
-    t0 = jnp.min(jnp.where(hit0, offset / jnp.where(hit0, rate0, 1), 1))
-    w_start = t0 * w0
+    w_start = w0
+    if m:
+        rate0 = normals @ w0
+        hit0 = bounded & (rate0 > offset)
+        w_start = jnp.min(jnp.where(hit0, offset / jnp.where(hit0, rate0, 1), 1)) * w0
     L, P = _setup(q_d, Q, w_start)
 
     # Constraints in z as unit normals and distances: c_z(z) = n_z·z − d_z ≤ 0.
@@ -323,50 +308,16 @@ def _solve_bounded(q_d, Q, rows, w0, max_iter, tol):
     con_scale = jnp.where(con_scale > 0, con_scale, 1)
     n_z = nP / con_scale[:, None]
     d_z = jnp.where(bounded, (offset - normals @ w_start) / con_scale, jnp.inf)
-    onehot = jnp.eye(n_z.shape[0], dtype=bool)
-
-    m = n_z.shape[0]
-    dep_tol = jnp.sqrt(eps)
-
-    def face(W):
-        """(projector onto the face of working set W, multipliers λ(g) with Σ_W λ_j n_j = −g on span N_W).
-
-        Modified Gram–Schmidt over the (≤ 2n, unrolled) working rows — elementwise work, where a
-        batched pseudo-inverse costs a LAPACK call per problem; a row within sqrt(eps) of the span
-        of the earlier ones (e.g. −n beside n) is dependent and gets λ = 0.
-        """
-        qs, R = [], [[None] * m for _ in range(m)]
-        for j in range(m):
-            v = jnp.where(W[j], n_z[j], 0)
-            for i, q in enumerate(qs):
-                R[i][j] = q @ v
-                v = v - R[i][j] * q
-            nv = jnp.linalg.norm(v)
-            keep = W[j] & (nv > dep_tol)
-            R[j][j] = jnp.where(keep, nv, 0)
-            qs.append(jnp.where(keep, v / jnp.where(keep, nv, 1), 0))
-        Qm = jnp.stack(qs)  # (m, k), zero rows for dropped ones
-        proj = jnp.eye(k, dtype=dtype) - Qm.T @ Qm
-
-        def lam_fn(g):
-            c = -(Qm @ g)
-            lam = [None] * m
-            for j in reversed(range(m)):  # back substitution in R λ = c
-                acc = c[j]
-                for l in range(j + 1, m):
-                    acc = acc - R[j][l] * lam[l]
-                lam[j] = jnp.where(R[j][j] > 0, acc / jnp.where(R[j][j] > 0, R[j][j], 1), 0)
-            return jnp.stack(lam)
-
-        return proj, lam_fn
+    onehot = jnp.eye(m, dtype=bool)
 
     precond = optax.scale_by_lbfgs(memory_size=_MEMORY)
-    # Steps are capped at the ratio-test length, so the line search never leaves the polytope.
-    ls = _linesearch(max_learning_rate=1.0)
+    # With bounds, steps are capped at the ratio-test length, so the line search never leaves the
+    # polytope; without, it may extend the unit step, as in optax.lbfgs.
+    max_lr = 1.0 if m else None
 
     class Carry(NamedTuple):
         z: Array
-        pstate: optax.OptState  # L-BFGS memory (restarted whenever the working set changes)
+        pstate: optax.OptState  # L-BFGS memory (restarted on a rejected step or a new working set)
         lstate: optax.OptState  # line-search state: holds the value and gradient of L at z
         W: Array  # working set: constraints held at equality
         lam: Array
@@ -378,65 +329,76 @@ def _solve_bounded(q_d, Q, rows, w0, max_iter, tol):
         return ~c.done & (c.it < max_iter)
 
     def body(c):
+        # The value and gradient at z come from the previous line search, as
+        # optax.value_and_grad_from_state would fetch them; we carry them ourselves because under
+        # vmap that helper's fallback lax.cond turns into a select that always re-evaluates L.
         value = optax.tree.get(c.lstate, "value")
         grad = optax.tree.get(c.lstate, "grad")
-        proj, _ = face(c.W)
-        g_face = jnp.where(cond(c), proj @ grad, 0)  # zero for stopped problems, as in _solve_free
+        project, _ = _face(n_z, c.W)
+        # Under vmap the body also runs (masked) for problems that already stopped; a zero
+        # direction makes their line search end after one trial instead of failing for
+        # _LS_STEPS steps at a converged point, which would hold up the whole batch.
+        g_face = jnp.where(cond(c), project(grad), 0)
         pre, pstate = precond.update(g_face, c.pstate, c.z)
-        d = -(proj @ pre)
-        # Ratio test: the longest step along d that keeps every other constraint satisfied.
-        rate = n_z @ d
-        slack = jnp.maximum(d_z - n_z @ c.z, 0)
-        # (A rate at round-off level is a constraint parallel to the face, e.g. −n for n in W.)
-        free = bounded & ~c.W & (rate > 8 * eps * jnp.linalg.norm(d))
-        alpha = jnp.where(free, slack / jnp.where(free, rate, 1), jnp.inf)
-        j_block = jnp.argmin(alpha)
-        a_max = alpha[j_block]
-        step = d * jnp.minimum(1, a_max)
+        d = -project(pre)
+        step, hit, W = d, jnp.asarray(False), c.W
+        if m:
+            # Ratio test: the longest step along d that keeps every other constraint satisfied.
+            rate = n_z @ d
+            slack = jnp.maximum(d_z - n_z @ c.z, 0)
+            # (A rate at round-off level is a constraint parallel to the face, e.g. −n for n in W.)
+            free = bounded & ~c.W & (rate > 8 * eps * jnp.linalg.norm(d))
+            alpha = jnp.where(free, slack / jnp.where(free, rate, 1), jnp.inf)
+            j_block = jnp.argmin(alpha)
+            a_max = alpha[j_block]
+            step = d * jnp.minimum(1, a_max)
         noise = _noise(value, s, tol)
-        updates, lstate = _linesearch(_rtol(noise, value), 1.0).update(
+        updates, lstate = _linesearch(_rtol(noise, value), max_lr).update(
             step, c.lstate, c.z, value=value, grad=grad, value_fn=L)
         z_new = c.z + updates
         v_new = optax.tree.get(lstate, "value")
         improved = _accept(value, v_new, z_new, noise)
-        eta = optax.tree.get(lstate, "learning_rate")
-        # A constraint blocks if the step went all the way to it, or if it is within round-off
-        # of z already (then the step is too short to change L measurably).
-        at_it = a_max * jnp.linalg.norm(d) <= 8 * eps * (1 + jnp.linalg.norm(c.z))
-        hit = (a_max <= 1) & ((improved & (eta >= 1 - 1e-3)) | at_it)
+        if m:
+            # A constraint blocks if the step went all the way to it, or if it is within round-off
+            # of z already (then the step is too short to change L measurably).
+            eta = optax.tree.get(lstate, "learning_rate")
+            at_it = a_max * jnp.linalg.norm(d) <= 8 * eps * (1 + jnp.linalg.norm(c.z))
+            hit = (a_max <= 1) & ((improved & (eta >= 1 - 1e-3)) | at_it)
+            W = c.W | (hit & onehot[j_block])  # a blocking constraint joins the working set
+        # A rejected step (non-finite, or uphill beyond noise) is undone.
         z_new = jnp.where(improved, z_new, c.z)
         lstate = _select(improved, lstate, c.lstate)
         g = optax.tree.get(lstate, "grad")
 
-        # A blocking constraint joins the working set; at the end of a face's solve, the constraint
-        # with the most negative multiplier leaves it if that multiplier (a slope of L in z) is
-        # beyond the gradient's round-off.
-        W = c.W | (hit & onehot[j_block])
-        proj, lam_fn = face(W)
-        g_face = proj @ g
-        g_norm = jnp.linalg.norm(g_face)
-        progress = improved & ((value - v_new > noise) | (g_norm <= 0.5 * jnp.linalg.norm(proj @ grad)))
+        project, lam_fn = _face(n_z, W)
+        g_norm = jnp.linalg.norm(project(g))
+        halved = g_norm <= 0.5 * jnp.linalg.norm(project(grad))
+        progress = improved & ((value - v_new > noise) | halved)
         stall = jnp.where(progress | hit, 0, c.stall + 1)
-        face_done = ~hit & ((stall >= _PATIENCE) | (g_norm <= g_noise))
+        v = optax.tree.get(lstate, "value")
+        face_done = ~hit & ((stall >= _PATIENCE) | (g_norm <= g_noise) | (v <= f_atol))
         lam = lam_fn(g)
-        j_drop = jnp.argmin(jnp.where(W, lam, jnp.inf))
-        lam_min = lam[j_drop]
-        drop = face_done & W[j_drop] & (lam_min < -2 * g_noise)
-        W = W & ~(drop & onehot[j_drop])
+        drop = jnp.asarray(False)
+        if m:
+            # At the end of a face's solve, the constraint with the most negative multiplier leaves
+            # the working set if that multiplier (a slope of L in z) is beyond the gradient's round-off.
+            j_drop = jnp.argmin(jnp.where(W, lam, jnp.inf))
+            drop = face_done & W[j_drop] & (lam[j_drop] < -2 * g_noise)
+            W = W & ~(drop & onehot[j_drop])
+        # L-BFGS restarts from z_new after a rejected step or a change of the working set.
         pstate = _select(hit | drop | ~improved, precond.init(z_new), pstate)
         return Carry(z_new, pstate, lstate, W, lam, c.it + 1, jnp.where(hit | drop, 0, stall),
                      face_done & ~drop)
 
     z0 = jnp.zeros_like(w0)
     v0, g0 = jax.value_and_grad(L)(z0)
+    ls_init = optax.tree.set(_linesearch(max_learning_rate=max_lr).init(z0), value=v0, grad=g0)
     # Constraints the start lies on (within round-off) form the first working set.
     W0 = bounded & (offset - normals @ w_start <= 8 * eps * (offset + jnp.max(jnp.abs(w_start))))
     zero = jnp.zeros((), jnp.int32)
-    init = Carry(z0, precond.init(z0), optax.tree.set(ls.init(z0), value=v0, grad=g0), W0,
-                 jnp.zeros_like(d_z), zero, zero, jnp.asarray(False))
+    init = Carry(z0, precond.init(z0), ls_init, W0, jnp.zeros_like(d_z), zero, zero, jnp.asarray(False))
     out = lax.while_loop(cond, body, init)
-    w = w_start + P @ out.z
-    return w, out.lam / con_scale, out.W, out.it, out.done
+    return w_start + P @ out.z, out.lam / con_scale, out.W, out.it, out.done
 
 
 @jax.custom_vjp
@@ -510,22 +472,17 @@ def dqreg(q_d: Array, Q: Array, A: Array | None = None, tau_max: Array | None = 
     # A tolerance below the dtype's round-off cannot be tested; it is raised to 4·eps.
     tol = 4 * eps if tol is None else jnp.maximum(jnp.asarray(tol, dtype), 4 * eps)
 
-    rows = None
-    if tau_max is not None:
-        if A is None:
-            raise ValueError("tau_max needs the actuation matrix A")
+    k = Q.shape[0]
+    if tau_max is None:  # no constraint rows: the unbounded problem
+        rows = jnp.zeros((0, k), dtype), jnp.zeros((0,), dtype), jnp.zeros((0,), bool)
+    elif A is None:
+        raise ValueError("tau_max needs the actuation matrix A")
+    else:
         rows = _bound_rows(jnp.asarray(A, dtype), jnp.asarray(tau_max, dtype))
 
     sg = lax.stop_gradient
     w0 = initial_guess(sg(q_d), sg(Q))
-    if rows is None:
-        w_star, it, conv = _solve_free(sg(q_d), sg(Q), w0, max_iter, tol)
-        normals, offset = jnp.zeros((0, Q.shape[0]), dtype), jnp.zeros((0,), dtype)
-        lam, W = jnp.zeros((0,), dtype), jnp.zeros((0,), bool)
-    else:
-        w_star, lam, W, it, conv = _solve_bounded(sg(q_d), sg(Q), jax.tree.map(sg, rows), w0,
-                                                  max_iter, tol)
-        normals, offset, _ = rows
-    w = _attach(q_d, Q, normals, offset, sg(w_star), sg(lam), W)
+    w_star, lam, W, it, conv = _solve(sg(q_d), sg(Q), jax.tree.map(sg, rows), w0, max_iter, tol)
+    w = _attach(q_d, Q, rows[0], rows[1], sg(w_star), sg(lam), W)
     residual = dq.dist(q_d, dq.lc(Q, w))
     return DQRegResult(w, residual, it, conv)
