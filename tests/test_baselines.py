@@ -94,13 +94,15 @@ def test_linear_local_model_recovers_a_linear_arm():
 def test_kmf_linear_shares_kmfdq_exploration_and_memory():
     ctrl_dq = controller.kmfdq(CFG, 3, 10.0)
     ctrl_lin = controller.kmf_linear(CFG, 3, 10.0)
+    dec_dq, dec_lin, rec_lin = jax.jit(ctrl_dq.decide), jax.jit(ctrl_lin.decide), jax.jit(ctrl_lin.record)
     p, target = start_pose(), controller.from_tangent(jnp.asarray([0.3, 0.1, -0.2, 0.1, 0.3, 0.0]))
     s1, s2 = ctrl_dq.init(jax.random.key(5), p), ctrl_lin.init(jax.random.key(5), p)
-    for _ in range(CFG.initial_explore):  # identical exploration: same key, same draws
-        t1, s1, _ = ctrl_dq.decide(s1, p, target)
-        t2, s2, _ = ctrl_lin.decide(s2, p, target)
+    for _ in range(CFG.initial_explore):  # identical exploration: same key, same draws (memory aside)
+        t1, s1, _ = dec_dq(s1, p, target)
+        t2, s2, _ = dec_lin(s2, p, target)
         np.testing.assert_array_equal(t1, t2)
-        s1, s2 = ctrl_dq.record(s1, p, t1, linear_arm(p, t1)), ctrl_lin.record(s2, p, t2, linear_arm(p, t2))
-    tau, s2, d = ctrl_lin.decide(s2, p, target)
+        s2 = rec_lin(s2, p, t2, linear_arm(p, t2))
+    tau, s2, d = dec_lin(s2, p, target)
     assert not bool(d.exploring) and np.all(np.isfinite(np.asarray(tau)))
+    assert int(s2.memory.count) == CFG.initial_explore  # the exploration is in its memory, as in KMF-DQ
     assert set(ctrl_lin.summary(s2)) == {"residual", "reexplored"}
