@@ -74,8 +74,9 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
     first_n = lambda tree: jax.tree.map(lambda x: np.asarray(x)[:n], tree)
     pose, target = first_n(carry.pose), first_n(targets)
     final_dist = np.asarray(dq.dist(pose, target))
-    return results.collect(first_n(draws._replace(key=None)), target, first_n(carry.stats), pose, final_dist, host.fill(final_dist),
-                           first_n(ro.summary(carry.cstate)), width * int(sum(np.sum(r) for r in ran)))
+    return results.collect(first_n(draws._replace(key=None)), target, first_n(carry.stats), pose, final_dist,
+                           host.fill(final_dist), first_n(ro.summary(carry.cstate)),
+                           width * int(sum(np.sum(r) for r in ran)))
 
 
 def lane_batches(running: np.ndarray, width: int) -> list[np.ndarray]:
