@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import functools
 
+from kmfdq.broyden import broyden
 from kmfdq.config import CONTROLLERS, ArmConfig, BaselinesConfig, ControllerConfig, PrimitiveConfig
-from kmfdq.controller import Controller
+from kmfdq.controller import Controller, kmf_linear, kmfdq
 
 N_JOINTS = 3
 
@@ -28,15 +29,13 @@ def _build(name: str, ctrl: ControllerConfig, baselines: BaselinesConfig, arm_cf
            prim_cfg: PrimitiveConfig) -> Controller:
     tau = arm_cfg.torque_limit
     if name == "kmfdq":
-        from kmfdq.controller import kmfdq
         return kmfdq(ctrl, N_JOINTS, tau)
     if name == "kmf_linear":
-        from kmfdq.controller import kmf_linear
         return kmf_linear(ctrl, N_JOINTS, tau)
     if name == "broyden":
-        from kmfdq.broyden import broyden
         return broyden(ctrl, baselines.broyden, N_JOINTS, tau)
     if name == "model_based":
-        from kmfdq.model_based import model_based
+        from kmfdq.model_based import model_based  # the simulator, only when the model-based one is asked for
+
         return model_based(ctrl, baselines.model_based, arm_cfg, prim_cfg)
     raise AssertionError(name)  # config.CONTROLLERS lists a name this module does not build

@@ -98,9 +98,9 @@ class Rollout(NamedTuple):
 
 
 @functools.lru_cache(maxsize=16)
-def make_rollout(arm_cfg: ArmConfig, prim_cfg: PrimitiveConfig, controller: Controller, chunk: int,
+def make_rollout(arm_cfg: ArmConfig, prim_cfg: PrimitiveConfig, ctrl: Controller, chunk: int,
                  devices: int | None = None) -> Rollout:
-    """The batched rollout of ``controller`` on the arm: starts, FK targets, chunks of steps.
+    """The batched rollout of the controller ``ctrl`` on the arm: starts, FK targets, chunks of steps.
 
     ``run_chunk`` advances a batch of lanes by up to ``chunk`` primitives and stops early once all
     of them have finished; a trial stops (frozen, zero torque, its controller state as it was)
@@ -112,7 +112,6 @@ def make_rollout(arm_cfg: ArmConfig, prim_cfg: PrimitiveConfig, controller: Cont
     params = arm_params(arm_cfg)
     prim = primitive(prim_cfg)
     _, base = arm.build(params)
-    ctrl = controller
     _, in_axes = arm.instances(base, jnp.ones((1, 3)), jnp.ones((1, 3)))
     mesh = trial_mesh(devices)
     local = functools.partial(jax.shard_map, mesh=mesh, check_vma=False)

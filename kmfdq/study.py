@@ -53,8 +53,11 @@ def run(cfg_or_path: Any, controller: str | Controller | None = None, out: str |
     """
     cfg = load(cfg_or_path)
     path = rundir.create(out, "robustness", overwrite) if out is not None else None
-    name = controller if isinstance(controller, str) else ("kmfdq" if controller is None else "custom")
-    ctrl = registry.build(name, cfg) if isinstance(controller, str) or controller is None else controller
+    if controller is None or isinstance(controller, str):
+        name = controller or "kmfdq"
+        ctrl = registry.build(name, cfg)
+    else:
+        name, ctrl = "custom", controller
     t0 = time.perf_counter()
     arrays = sweep.run(cfg, progress=report.print_progress if progress else None, controller=ctrl)
     m = {"controller": name, **results.metrics(cfg.trials.budget, arrays),
