@@ -9,7 +9,7 @@ targets:                        # Table 2: position (m), orientation as Euler XY
   - {position: [0.1216, 1.4198, 0.1710], euler_xyz: [1.5709, 1.3090, 0.3489]}
   - {position: [-0.8506, 1.2148, -0.1294], euler_xyz: [-1.5709, 0.9599, 2.8797]}
 arm:
-  link_lengths: [0.5, 0.5, 0.5]
+  preset: paper3              # the paper's 3-DOF arm (Table 1); presets and DH tables: kmfdq/robot.py
   link_masses: [1.0, 1.0, 1.0]
   damping: 0.05
   torque_limit: 10.0
@@ -26,7 +26,7 @@ controller:
   final_cap: 0.03              # the last step starts at most this far from the target (beyond the paper)
   memory: 576                   # ≥ initial_explore + 4·(budget + reexplore_max)
   initial_explore: 8
-  explore_torque: 1.0
+  explore_scale: 0.1          # exploratory torques uniform in ±0.1·limit (±1 N·m)
   reexplore_count: 2
   reexplore_max: 40
   surprise_ratio: 2.0

@@ -10,7 +10,7 @@ trials:
   target_high_deg: [180, 150, 150]
   target_offset_deg: null     # null: targets independent of starts; a number: start ± offset per joint
 arm:
-  link_lengths: [0.5, 0.5, 0.5]
+  preset: paper3              # the paper's 3-DOF arm (Table 1); presets and DH tables: kmfdq/robot.py
   link_masses: [1.0, 1.0, 1.0]
   damping: 0.05
   torque_limit: 10.0          # |b_j| ≤ 10 N·m
@@ -29,7 +29,7 @@ controller:
   final_cap: 0.03              # the last step starts at most this far from the target (beyond the paper)
   memory: 160
   initial_explore: 8
-  explore_torque: 1.0         # exploratory torques uniform in ±1 N·m
+  explore_scale: 0.1          # exploratory torques uniform in ±0.1·limit (±1 N·m)
   reexplore_count: 2
   reexplore_max: 40
   surprise_ratio: 2.0         # re-explore when dist(anticipated, achieved) > ratio·|anticipated| (reference: 0.5)

@@ -1,9 +1,9 @@
 """Simulator benchmark: MJX env-steps/s vs native mujoco.rollout, residual speed after the brake, time-step study.
 
-  python experiments/bench_sim.py [--quick] [--out results.json] [--host-devices 2]
+  python experiments/bench_sim.py [--quick] [--out results.json] [--host-devices 2] [--preset ur5e]
 
 Throughput: B arms each run one primitive's worth of steps (eq. 18 wave, then zero torque) from
-random starts; MJX is a jitted, vmapped lax.scan of mjx.step (timed after compilation, best of
+random starts (|tau_j| up to each joint's limit); MJX is a jitted, vmapped lax.scan of mjx.step (timed after compilation, best of
 --repeats, interleaved with the native runs), native is mujoco.rollout with 2 threads on the same
 time step, controls and step count.  ``mjx+flags`` also disables constraint/sensor/warm-start work
 (irrelevant here: the arm has no constraints, so mjx.forward skips the solver either way).
@@ -12,11 +12,12 @@ time step, controls and step count.  ``mjx+flags`` also disables constraint/sens
 they show that XLA runs the MJX batch on about one core while the rollout uses two.
 
 Settle: max |qvel| after primitives.execute (0.3 s wave + 0.1 s brake) for random starts and random
-|tau| <= 10, plus the +-10 corners.
+|tau_j| <= limit_j, plus the corners ±limit.
 
 Time step: a few representative primitives (wave + brake; |tau| <= 10 and <= 1) on native MuJoCo
 (float64; MJX matches it to ~1e-6 in float32) for several dt, end-effector pose compared with dt = 1 ms
-every 20 ms along the trajectory and at rest after the brake (all the controller observes).
+every 20 ms along the trajectory and at rest after the brake (all the controller observes); the paper
+arm only (``--preset paper3``, the default).
 """
 
 from __future__ import annotations
@@ -42,17 +43,19 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: E402
 from mujoco import mjx  # noqa: E402
 from mujoco import rollout as mj_rollout  # noqa: E402
 
-from kmfdq import arm  # noqa: E402
+from kmfdq import arm, robot  # noqa: E402
 from kmfdq import primitives as P  # noqa: E402
+from kmfdq.config import to_dict  # noqa: E402
 
-TORQUE_MAX = 10.0
+TORQUE_MAX = 10.0  # the paper arm's limit: the time-step study's scale
 
 
-def random_batch(key, batch):
-    """Random starts q0 (B,3) in [-pi, pi) and primitives tau (B,3) in [-10, 10]."""
+def random_batch(key, batch, params):
+    """Random starts q0 (B,n) in [-pi, pi) and primitives tau (B,n) within each joint's torque limit."""
     k1, k2 = jax.random.split(key)
-    q0 = jax.random.uniform(k1, (batch, 3), minval=-math.pi, maxval=math.pi)
-    tau = jax.random.uniform(k2, (batch, 3), minval=-TORQUE_MAX, maxval=TORQUE_MAX)
+    lim = jnp.asarray(params.torque_limit)
+    q0 = jax.random.uniform(k1, (batch, params.n), minval=-math.pi, maxval=math.pi)
+    tau = jax.random.uniform(k2, (batch, params.n), minval=-lim, maxval=lim)
     return q0, tau
 
 
@@ -100,7 +103,7 @@ def timed(fn):
 
 def no_while_in_step(model):
     """True when one mjx.step traces to no while loop (the constraint solver is a while loop)."""
-    jaxpr = jax.make_jaxpr(mjx.step)(model, arm.reset(model, jnp.zeros(3)))
+    jaxpr = jax.make_jaxpr(mjx.step)(model, arm.reset(model, jnp.zeros(model.nq)))
     return "while" not in str(jaxpr)
 
 
@@ -116,7 +119,7 @@ def throughput(params, prim, batches, repeats, key):
     with mj_rollout.Rollout(nthread=2) as pool:
         for batch in batches:
             key, sub = jax.random.split(key)
-            q0, tau = random_batch(sub, batch)
+            q0, tau = random_batch(sub, batch, params)
             fns = {
                 "mjx": mjx_rollout_fn(model, factor),
                 "mjx+flags": mjx_rollout_fn(flagged, factor),
@@ -174,15 +177,16 @@ def throughput(params, prim, batches, repeats, key):
 
 
 def settle(params, prim, batch, key):
-    """Residual max |qvel| (rad/s) after primitives.execute, random primitives and the +-10 corners."""
+    """Residual max |qvel| (rad/s) after primitives.execute, random primitives and the ±limit corners."""
     _, model = arm.build(params)
     fn = jax.jit(jax.vmap(lambda q0, tau: P.execute(model, arm.reset(model, q0), tau, prim, params.timestep).qvel))
     k1, k2 = jax.random.split(key)
-    q0, tau = random_batch(k1, batch)
+    q0, tau = random_batch(k1, batch, params)
     speed = np.abs(np.asarray(fn(q0, tau))).max(axis=-1)
-    signs = np.array(np.meshgrid(*[[-1.0, 1.0]] * 3, indexing="ij")).reshape(3, -1).T  # (8, 3)
-    corners = jnp.asarray(np.tile(signs, (batch // 8, 1)) * TORQUE_MAX, q0.dtype)
-    q0c, _ = random_batch(k2, len(corners))
+    n = params.n
+    signs = np.array(np.meshgrid(*[[-1.0, 1.0]] * n, indexing="ij")).reshape(n, -1).T  # (2^n, n)
+    corners = jnp.asarray(np.tile(signs, (max(1, batch // len(signs)), 1)) * np.asarray(params.torque_limit), q0.dtype)
+    q0c, _ = random_batch(k2, len(corners), params)
     speed_c = np.abs(np.asarray(fn(q0c, corners))).max(axis=-1)
     out = dict(
         batch=batch,
@@ -195,7 +199,7 @@ def settle(params, prim, batch, key):
     print(
         f"residual max|qvel| after the {prim.brake:g} s brake at {prim.brake_damping:g} N m s/rad: random "
         f"max {out['random_max']:.4f} (p50 {out['random_p50']:.1e}, p99 {out['random_p99']:.4f}), "
-        f"+-10 corners max {out['corners_max']:.4f} rad/s  (B={batch} each)",
+        f"±limit corners max {out['corners_max']:.4f} rad/s  (B={batch} each)",
         flush=True,
     )
     return out
@@ -234,7 +238,7 @@ def timestep_study(prim, dts, reference_dt, fine_dt, every, n_prims, torque_max,
     taus = rng.uniform(-torque_max, torque_max, (n_prims, 3))
     taus[0] = np.array([6.0, -4.0, 3.0]) * torque_max / TORQUE_MAX
     traj = {
-        dt: [native_trajectory(arm.ArmParams(timestep=dt), prim, q, t, every) for q, t in zip(q0s, taus)]
+        dt: [native_trajectory(robot.Arm(timestep=dt), prim, q, t, every) for q, t in zip(q0s, taus)]
         for dt in sorted(set(dts) | {reference_dt, fine_dt})
     }
 
@@ -282,16 +286,17 @@ def main():
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--host-devices", type=int, default=1,
                         help="also time MJX with the batch sharded over this many XLA CPU devices")
+    parser.add_argument("--preset", default="paper3", choices=sorted(robot.PRESETS), help="the arm to step")
     args = parser.parse_args()
 
-    params, prim = arm.ArmParams(), P.Primitive()
+    params, prim = robot.Arm(preset=args.preset), P.Primitive()
     batches = (1, 100) if args.quick else (1, 100, 1000)
     repeats = args.repeats or (2 if args.quick else 7)
     key = jax.random.key(args.seed)
     k_tp, k_settle = jax.random.split(key)
     print(
         f"jax {jax.__version__} ({jax.default_backend()}, {jnp.zeros(()).dtype}), mujoco {mujoco.__version__}, "
-        f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}; dt = {params.timestep} s, "
+        f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}; arm {args.preset} ({params.n} joints), dt = {params.timestep} s, "
         f"{sum(P.n_steps(prim, params.timestep))} steps per primitive",
         flush=True,
     )
@@ -299,7 +304,8 @@ def main():
     print(f"mjx.step traces to no while loop (solver skipped, no constraints): {no_solver}")
     residual = settle(params, prim, 256 if args.quick else 4096, k_settle)
     dts = (0.002, 0.005) if args.quick else (0.0005, 0.001, 0.002, 0.004, 0.005, 0.01)
-    studies = [timestep_study(prim, dts, 0.001, 1e-4, 0.02, 2 if args.quick else 8, t, args.seed) for t in (10.0, 1.0)]
+    studies = [timestep_study(prim, dts, 0.001, 1e-4, 0.02, 2 if args.quick else 8, t, args.seed)
+               for t in (10.0, 1.0)] if args.preset == "paper3" else []
     results = dict(
         meta=dict(
             jax=jax.__version__,
@@ -313,7 +319,7 @@ def main():
             host_devices=len(jax.devices()),
             repeats=repeats,
         ),
-        params=dict(arm=vars(params), primitive=vars(prim)),
+        params=dict(arm=to_dict(params), primitive=to_dict(prim)),
         throughput=rows,
         solver_skipped=no_solver,
         residual_speed=residual,

@@ -48,7 +48,7 @@ from kmfdq.controller import Controller, Decision  # noqa: E402
 
 COMPILE_SNIPPET = """
 import json, math, sys, time
-from kmfdq import compile_cache, config, registry, rollout, trials
+from kmfdq import arm, compile_cache, config, registry, rollout, trials
 import jax, jax.numpy as jnp
 compile_cache.enable({cache!r})
 cfg = config.load({cfg!r})
@@ -56,7 +56,7 @@ t0 = time.perf_counter()
 ro = rollout.make_rollout(cfg.arm, cfg.primitive, registry.build("kmfdq", cfg), cfg.run.chunk)
 ndev = len(jax.devices())
 trials = rollout.shard(trials.sample(cfg, jnp.arange(ndev * math.ceil(cfg.trials.n / ndev))), ro.mesh)
-arms = (trials.link_lengths, trials.link_masses)
+arms = arm.Variation(trials.link_scale, trials.link_masses)
 targets = ro.fk(arms, trials.q_target)
 carry = ro.start(arms, trials.q_start, trials.key)
 t1 = time.perf_counter()
@@ -108,10 +108,9 @@ def physics_only(cfg) -> Controller:
 
 def physics_floor(cfg, n_physics: int, threads: int = 2) -> dict:
     """Native MuJoCo stepping n_physics steps (B = trials, square-wave controls) with mujoco.rollout."""
-    params = rollout.arm_params(cfg.arm)
-    prim = rollout.primitive(cfg.primitive)
-    mj_model, _ = arm.build(params)
-    factor, _ = primitives.schedule(prim, params.timestep)
+    prim = cfg.primitive
+    mj_model, _ = arm.build(cfg.arm)
+    factor, _ = primitives.schedule(prim, cfg.arm.timestep)
     b = cfg.trials.n
     nstep = max(1, n_physics // b)
     rng = np.random.default_rng(0)
@@ -120,7 +119,7 @@ def physics_floor(cfg, n_physics: int, threads: int = 2) -> dict:
     state0 = np.zeros((b, mujoco.mj_stateSize(mj_model, spec)))
     for i in range(b):
         mujoco.mj_resetData(mj_model, data)
-        data.qpos[:] = rng.uniform(-np.pi, np.pi, 3)
+        data.qpos[:] = rng.uniform(-np.pi, np.pi, cfg.arm.n)
         mujoco.mj_getState(mj_model, data, state0[i], spec)
     wave = np.resize(factor, nstep)
     control = wave[None, :, None] * rng.uniform(-3, 3, (b, 1, 3))
@@ -151,7 +150,7 @@ def main() -> None:
     if not args.skip_compile:
         res["compile"] = compile_times(args.config)
 
-    spp = sum(primitives.n_steps(rollout.primitive(cfg.primitive), cfg.arm.timestep))
+    spp = sum(primitives.n_steps(cfg.primitive, cfg.arm.timestep))
     first_s, _ = timed_run(cfg)  # compiles (or loads from the cache) and runs
     runs = [timed_run(cfg) for _ in range(args.reps)]
     run_s, r = min(runs, key=lambda x: x[0])

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 
 from kmfdq import dq
 from kmfdq.config import BroydenConfig, ControllerConfig
-from kmfdq.controller import Controller, Decision, ridge_solve, subgoal
+from kmfdq.controller import Controller, Decision, limits, ridge_solve, subgoal
 from kmfdq.regression import tangent
 
 Array = jnp.ndarray
@@ -48,8 +48,11 @@ def damped_step(jac: Array, y: Array, damping: float) -> Array:
     return ridge_solve(jac.T @ jac, jac.T @ y, damping)
 
 
-def broyden(cfg: ControllerConfig, bcfg: BroydenConfig, n_joints: int, tau_max: float) -> Controller[State]:
+def broyden(cfg: ControllerConfig, bcfg: BroydenConfig, n_joints: int, tau_max) -> Controller[State]:
     """The Broyden controller; ``cfg`` gives σ, sub-goal caps and the initial exploration (shared with KMF-DQ)."""
+    cfg = cfg.for_joints(n_joints)
+    limit = limits(tau_max, n_joints)
+    explore = cfg.explore_scale * limit
 
     def init(key: Array, pose: Array) -> State:
         dtype = pose.dtype
@@ -62,9 +65,10 @@ def broyden(cfg: ControllerConfig, bcfg: BroydenConfig, n_joints: int, tau_max: 
         dtype = pose.dtype
         done = state.done | (dq.dist(pose, target) < cfg.sigma)
         key, sub = jax.random.split(state.key)
-        explore_tau = jax.random.uniform(sub, (n_joints,), dtype, -cfg.explore_torque, cfg.explore_torque)
+        explore_tau = jax.random.uniform(sub, (n_joints,), dtype, -1, 1) * jnp.asarray(explore, dtype)
         y = tangent(dq.rel(pose, subgoal(pose, target, cfg.step_cap, cfg.final_cap)))
-        control_tau = jnp.clip(damped_step(state.jac, y, bcfg.damping), -tau_max, tau_max)
+        lim = jnp.asarray(limit, dtype)
+        control_tau = jnp.clip(damped_step(state.jac, y, bcfg.damping), -lim, lim)
         exploring = (state.explore_left > 0) & ~done
         tau = jnp.where(done, 0, jnp.where(exploring, explore_tau, control_tau)).astype(dtype)
         new = state._replace(explore_left=state.explore_left - exploring.astype(jnp.int32),

@@ -16,59 +16,31 @@ from typing import Any
 
 import yaml
 
+from kmfdq.errors import ConfigError, check as _check
+from kmfdq.robot import Arm
+
 
 CONTROLLERS = ("kmfdq", "broyden", "kmf_linear", "model_based")
 """The controllers a study can run by name (``kmfdq.registry`` builds them)."""
 
 
-class ConfigError(ValueError):
-    """A config value is unknown, mistyped or impossible; the message names the key."""
-
-
-def _check(cond: bool, key: str, expected: str) -> None:
-    if not cond:
-        raise ConfigError(f"{key}: expected {expected}")
-
-
 @dataclasses.dataclass(frozen=True)
-class ArmConfig:
-    """The simulated arm (Table 1) and how instances in a batch may differ."""
-
-    link_lengths: tuple[float, ...] = (0.5, 0.5, 0.5)
-    link_masses: tuple[float, ...] = (1.0, 1.0, 1.0)
-    damping: float = 0.05
-    torque_limit: float = 10.0
-    gravity: bool = False
-    timestep: float = 0.002
-    # Per-trial relative spread of link lengths / masses: each trial's arm gets
-    # l·(1 + u), u ~ U(−spread, spread). The controller is never told.
-    link_length_spread: float = 0.0
-    link_mass_spread: float = 0.0
-
-    def validate(self, key: str) -> None:
-        _check(len(self.link_lengths) == 3, f"{key}.link_lengths", "3 link lengths (the paper's 3-DOF arm)")
-        _check(all(v > 0 for v in self.link_lengths), f"{key}.link_lengths", "positive lengths in m")
-        _check(len(self.link_masses) == len(self.link_lengths), f"{key}.link_masses", "one mass per link")
-        _check(all(v > 0 for v in self.link_masses), f"{key}.link_masses", "positive masses in kg")
-        _check(self.damping >= 0, f"{key}.damping", "a damping ≥ 0 N·m·s/rad")
-        _check(self.torque_limit > 0, f"{key}.torque_limit", "a torque limit > 0 N·m")
-        _check(0 < self.timestep <= 0.05, f"{key}.timestep", "a timestep in (0, 0.05] s")
-        _check(0 <= self.link_length_spread < 1, f"{key}.link_length_spread", "a relative spread in [0, 1)")
-        _check(0 <= self.link_mass_spread < 1, f"{key}.link_mass_spread", "a relative spread in [0, 1)")
-
-
-@dataclasses.dataclass(frozen=True)
-class PrimitiveConfig:
-    """The square-wave actuation primitive (eq. 18) and the settling brake after it."""
+class Primitive:
+    """The square-wave actuation primitive (eq. 18) and the settling brake after it; hashable, a jit
+    static argument of ``kmfdq.primitives.execute``."""
 
     duration: float = 0.3
     brake: float = 0.1
     brake_damping: float = 50.0
 
-    def validate(self, key: str) -> None:
-        _check(self.duration > 0, f"{key}.duration", "a square-wave duration > 0 s")
-        _check(self.brake >= 0, f"{key}.brake", "a brake time ≥ 0 s")
-        _check(self.brake_damping >= 0, f"{key}.brake_damping", "a brake damping ≥ 0 N·m·s/rad")
+    def __post_init__(self):
+        for name, zero_ok, what in (("duration", False, "a square-wave duration > 0 s"),
+                                    ("brake", True, "a brake time ≥ 0 s"),
+                                    ("brake_damping", True, "a brake damping ≥ 0 N·m·s/rad")):
+            v = getattr(self, name)
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            _check(ok and (v > 0 or (zero_ok and v == 0)), name, f"{what}, got {v!r}")
+            object.__setattr__(self, name, float(v))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,30 +59,41 @@ class RegressionConfig:
 class ControllerConfig:
     """The KMF-DQ controller (Section 4, Fig. 1)."""
 
-    k: int = 4
+    k: int | None = None  # None: n + 1 for an n-joint arm
     sigma: float = 0.01
     step_cap: float = 0.1
     final_cap: float = 0.03
     memory: int = 256
-    initial_explore: int = 8
-    explore_torque: float = 1.0
+    initial_explore: int | None = None  # None: 2·(n + 1)
+    explore_scale: float = 0.1  # exploratory torques uniform in ±scale·(each joint's torque limit)
     reexplore_count: int = 2
     reexplore_max: int = 40
     surprise_ratio: float = 2.0
     surprise_min: float = 0.005
     regression: RegressionConfig = RegressionConfig()
 
+    def for_joints(self, n: int) -> "ControllerConfig":
+        """These settings for an n-joint arm: k and initial_explore filled in where left to the arm."""
+        k = n + 1 if self.k is None else self.k
+        explore = 2 * (n + 1) if self.initial_explore is None else self.initial_explore
+        return dataclasses.replace(self, k=k, initial_explore=explore)
+
     def validate(self, key: str) -> None:
-        _check(self.k >= 1, f"{key}.k", "k ≥ 1 nearest neighbours")
+        _check(self.k is None or self.k >= 1, f"{key}.k", "k ≥ 1 nearest neighbours, or null for n + 1")
         _check(self.memory >= 1, f"{key}.memory", "a memory size ≥ 1")
-        _check(self.k <= self.memory, f"{key}.k", f"k ≤ controller.memory ({self.memory})")
         _check(self.sigma > 0, f"{key}.sigma", "a termination accuracy σ > 0")
         _check(self.step_cap > 0, f"{key}.step_cap", "a ScLERP step cap > 0")
         _check(0 <= self.final_cap <= self.step_cap, f"{key}.final_cap", "a last-step cap in [0, step_cap]")
-        _check(self.initial_explore >= self.k, f"{key}.initial_explore",
-               f"at least k = {self.k} initial exploratory primitives, so k neighbours exist")
-        _check(self.initial_explore <= self.memory, f"{key}.initial_explore", "no more than controller.memory")
-        _check(self.explore_torque > 0, f"{key}.explore_torque", "an exploration torque > 0 N·m")
+        _check(self.initial_explore is None or self.initial_explore >= 0, f"{key}.initial_explore",
+               "a count ≥ 0, or null for 2·(n + 1)")
+        if self.k is not None:
+            _check(self.k <= self.memory, f"{key}.k", f"k ≤ controller.memory ({self.memory})")
+            if self.initial_explore is not None:
+                _check(self.initial_explore >= self.k, f"{key}.initial_explore",
+                       f"at least k = {self.k} initial exploratory primitives, so k neighbours exist")
+        if self.initial_explore is not None:
+            _check(self.initial_explore <= self.memory, f"{key}.initial_explore", "no more than controller.memory")
+        _check(0 < self.explore_scale <= 1, f"{key}.explore_scale", "a fraction of the torque limit in (0, 1]")
         _check(self.reexplore_count >= 0, f"{key}.reexplore_count", "a count ≥ 0")
         _check(self.reexplore_max >= 0, f"{key}.reexplore_max", "a count ≥ 0")
         _check(self.surprise_ratio > 0, f"{key}.surprise_ratio", "a ratio > 0")
@@ -160,26 +143,37 @@ class TrialsConfig:
     """How many trials, their step budget, and how starts and reachable targets are sampled.
 
     Starts and targets are joint configurations drawn uniformly per joint in [low, high] degrees
-    and turned into poses by forward kinematics in the harness. With ``target_offset_deg`` set,
-    a target is instead the start plus a uniform offset in ±offset per joint.
+    (null: the arm's ``joint_range_deg``) and turned into poses by forward kinematics in the harness.
+    With ``target_offset_deg`` set, a target is instead the start plus a uniform offset in ±offset per
+    joint (clipped to the joint ranges when the arm enforces them).
     """
 
     n: int = 100
     budget: int = 100
-    start_low_deg: tuple[float, ...] = (-180.0, -150.0, -150.0)
-    start_high_deg: tuple[float, ...] = (180.0, 150.0, 150.0)
-    target_low_deg: tuple[float, ...] = (-180.0, -150.0, -150.0)
-    target_high_deg: tuple[float, ...] = (180.0, 150.0, 150.0)
+    start_low_deg: tuple[float, ...] | None = None
+    start_high_deg: tuple[float, ...] | None = None
+    target_low_deg: tuple[float, ...] | None = None
+    target_high_deg: tuple[float, ...] | None = None
     target_offset_deg: float | None = None
 
-    def validate(self, key: str) -> None:
+    def bounds(self, arm: Arm) -> dict[str, tuple[float, ...]]:
+        """The four bounds (degrees, n each), the arm's joint ranges where left null."""
+        lo, hi = zip(*arm.joint_range_deg)
+        default = dict(start_low_deg=lo, start_high_deg=hi, target_low_deg=lo, target_high_deg=hi)
+        return {k: v if getattr(self, k) is None else getattr(self, k) for k, v in default.items()}
+
+    def validate(self, key: str, arm: Arm = Arm()) -> None:
         _check(self.n >= 1, f"{key}.n", "at least 1 trial")
         _check(self.budget >= 1, f"{key}.budget", "a step budget ≥ 1")
+        b = self.bounds(arm)
+        for name in b:
+            _check(len(b[name]) == arm.n, f"{key}.{name}", f"{arm.n} joint bounds in degrees (one per joint)")
         for name in ("start", "target"):
-            lo, hi = getattr(self, f"{name}_low_deg"), getattr(self, f"{name}_high_deg")
-            _check(len(lo) == 3, f"{key}.{name}_low_deg", "3 joint bounds in degrees")
-            _check(len(hi) == 3, f"{key}.{name}_high_deg", "3 joint bounds in degrees")
-            _check(all(a <= b for a, b in zip(lo, hi)), f"{key}.{name}_high_deg", f"bounds ≥ {name}_low_deg")
+            lo, hi = b[f"{name}_low_deg"], b[f"{name}_high_deg"]
+            _check(all(a <= c for a, c in zip(lo, hi)), f"{key}.{name}_high_deg", f"bounds ≥ {name}_low_deg")
+            if arm.joint_limits:
+                inside = all(r[0] <= a and c <= r[1] for a, c, r in zip(lo, hi, arm.joint_range_deg))
+                _check(inside, f"{key}.{name}_low_deg", "bounds within arm.joint_range_deg (joint limits are on)")
         if self.target_offset_deg is not None:
             _check(self.target_offset_deg > 0, f"{key}.target_offset_deg", "an offset > 0 degrees or null")
 
@@ -209,16 +203,21 @@ class SweepConfig:
 
     seed: int = 0
     trials: TrialsConfig = TrialsConfig()
-    arm: ArmConfig = ArmConfig()
-    primitive: PrimitiveConfig = PrimitiveConfig()
+    arm: Arm = Arm()
+    primitive: Primitive = Primitive()
     controller: ControllerConfig = ControllerConfig()
     baselines: BaselinesConfig = BaselinesConfig()
     run: RunConfig = RunConfig()
 
+    def __post_init__(self):
+        object.__setattr__(self, "controller", self.controller.for_joints(self.arm.n))
+
     def validate(self, key: str = "") -> None:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if hasattr(v, "validate"):
+            if f.name == "trials":
+                v.validate(_join(key, f.name), self.arm)
+            elif hasattr(v, "validate"):
                 v.validate(_join(key, f.name))
         c = self.controller
         _check(c.memory >= c.initial_explore + self.trials.budget + c.reexplore_max,
@@ -266,18 +265,22 @@ class PolygonConfig:
     start_deg: tuple[float, ...] = (125.0, 0.0, -15.0)
     targets: tuple[PoseTarget, ...] = ()
     budget: int = 100
-    arm: ArmConfig = ArmConfig()
-    primitive: PrimitiveConfig = PrimitiveConfig()
+    arm: Arm = Arm()
+    primitive: Primitive = Primitive()
     controller: ControllerConfig = ControllerConfig()
     baselines: BaselinesConfig = BaselinesConfig()
 
+    def __post_init__(self):
+        object.__setattr__(self, "controller", self.controller.for_joints(self.arm.n))
+
     def validate(self, key: str = "") -> None:
-        _check(len(self.start_deg) == 3, _join(key, "start_deg"), "3 joint angles in degrees")
+        _check(len(self.start_deg) == self.arm.n, _join(key, "start_deg"),
+               f"{self.arm.n} joint angles in degrees (one per joint)")
         _check(len(self.targets) >= 1, _join(key, "targets"), "at least one target pose")
         _check(self.budget >= 1, _join(key, "budget"), "a step budget per target ≥ 1")
         for i, t in enumerate(self.targets):
             t.validate(_join(key, f"targets[{i}]"))
-        for name in ("arm", "primitive", "controller", "baselines"):
+        for name in ("controller", "baselines"):
             getattr(self, name).validate(_join(key, name))
         c = self.controller
         need = c.initial_explore + len(self.targets) * (self.budget + c.reexplore_max)
@@ -299,8 +302,11 @@ def _convert(tp: Any, value: Any, key: str) -> Any:
         args = typing.get_args(tp)
         if value is None and type(None) in args:
             return None
-        (inner,) = [a for a in args if a is not type(None)]
-        return _convert(inner, value, key)
+        inner = [a for a in args if a is not type(None)]
+        if len(inner) > 1:  # a number or a list of numbers: the list branch for lists
+            listy = [a for a in inner if typing.get_origin(a) is tuple]
+            inner = listy if isinstance(value, (list, tuple)) and listy else [a for a in inner if a not in listy]
+        return _convert(inner[0], value, key)
     if origin is tuple:
         (inner, _) = typing.get_args(tp)
         _check(isinstance(value, (list, tuple)), key, f"a list of {getattr(inner, '__name__', inner)}")
@@ -333,7 +339,10 @@ def _build(cls: type, data: dict, key: str) -> Any:
                and f.default_factory is dataclasses.MISSING]
     if missing:
         raise ConfigError(f"{_join(key, missing[0])}: missing; expected a value")
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except ConfigError as e:  # a section that validates itself names its keys relative to itself
+        raise ConfigError(_join(key, str(e))) from None
 
 
 def from_dict(cls: type, data: dict) -> Any:

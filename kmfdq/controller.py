@@ -22,6 +22,7 @@ from typing import Any, Callable, Generic, NamedTuple, TypeVar
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from kmfdq import dq, quat
 from kmfdq.config import ControllerConfig, RegressionConfig
@@ -155,15 +156,26 @@ def linear_regression(desired, psi, a, tau_max) -> LocalFit:
     return LocalFit(tau, anticipated, dq.dist(desired, anticipated))
 
 
-def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max: float,
+def limits(tau_max, n_joints: int) -> np.ndarray:
+    """Per-joint torque limits (n,) from a number or a sequence of n."""
+    return np.broadcast_to(np.asarray(tau_max, np.float64), (n_joints,))
+
+
+def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
           local_model: LocalModel | None = None) -> Controller[State]:
-    """The KMF-DQ controller of Section 4 with the settings ``cfg``.
+    """The KMF-DQ controller of Section 4 with the settings ``cfg`` for an arm of ``n_joints`` joints
+    with torque limits ``tau_max`` (a number or one per joint).
 
     ``local_model`` maps the k nearest observations to a primitive (default: DQreg,
     :func:`dq_regression`); memory, exploration, sub-goals and the surprise rule stay the same.
+    Exploratory torques are uniform in ±explore_scale·tau_max per joint: a joint's limit is sized
+    to what it carries, so one fraction suits the base and the wrist of one arm alike.
     """
+    cfg = cfg.for_joints(n_joints)
     m, k = cfg.memory, cfg.k
     fit_local = local_model or dq_regression(cfg.regression)
+    limit = limits(tau_max, n_joints)
+    explore = cfg.explore_scale * limit
 
     def init(key: Array, pose: Array) -> State:
         dtype = pose.dtype
@@ -189,12 +201,13 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max: float,
         dtype = pose.dtype
         done = state.done | (dq.dist(pose, target) < cfg.sigma)
         key, sub = jax.random.split(state.key)
-        explore_tau = jax.random.uniform(sub, (n_joints,), dtype, -cfg.explore_torque, cfg.explore_torque)
+        explore_tau = jax.random.uniform(sub, (n_joints,), dtype, -1, 1) * jnp.asarray(explore, dtype)
 
         # Control: desired displacement to the sub-goal, fitted on the k nearest observations.
         desired = dq.rel(pose, subgoal(pose, target, cfg.step_cap, cfg.final_cap))
         idx = nearest(state.memory, pose, k)
-        fit = fit_local(desired, state.memory.disp[idx], state.memory.prim[idx].T, tau_max)  # eqs. 20–21
+        fit = fit_local(desired, state.memory.disp[idx], state.memory.prim[idx].T,
+                        jnp.asarray(limit, dtype))  # eqs. 20–21
 
         exploring = (state.explore_left > 0) & ~done
         tau = jnp.where(done, 0, jnp.where(exploring, explore_tau, fit.tau)).astype(dtype)
@@ -244,6 +257,6 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max: float,
                       explore_max=cfg.initial_explore + cfg.reexplore_max)
 
 
-def kmf_linear(cfg: ControllerConfig, n_joints: int, tau_max: float) -> Controller[State]:
+def kmf_linear(cfg: ControllerConfig, n_joints: int, tau_max) -> Controller[State]:
     """KMF-DQ's memory, neighbours, exploration and sub-goals with a linear local model (the ablation)."""
     return kmfdq(cfg, n_joints, tau_max, local_model=linear_regression)

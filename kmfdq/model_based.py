@@ -1,7 +1,7 @@
 """The model-based baseline: inverse kinematics and inverse dynamics on the *nominal* arm.
 
 This controller is **outside the pose-only (model-free) set**: it knows the nominal arm of the
-config (link lengths, masses, damping, torque limit; it imports :mod:`kmfdq.arm` and MuJoCo MJX)
+config (DH table, masses, damping, torque limits; it imports :mod:`kmfdq.arm` and MuJoCo MJX)
 and is never told a trial's actual arm. Like the others it receives only poses, through the same
 :class:`~kmfdq.controller.Controller` contract. Each step it
 
@@ -12,7 +12,7 @@ and is never told a trial's actual arm. Like the others it receives only poses, 
 3. sends the square wave that the nominal dynamics predict moves the joints by the wrapped joint
    difference Δq: from rest, M·q̈ + B·q̇ = ±τ gives Δq ≈ (M + B·d/2)⁻¹·τ·d²/4, with M(q̂) the
    nominal joint-space inertia (MJX's composite rigid body algorithm). τ is scaled uniformly so that
-   every |τ_j| ≤ τ_max, which keeps the planned joint-space direction; then ``shoot`` times (config) τ is
+   every |τ_j| ≤ τ_max_j, which keeps the planned joint-space direction; then ``shoot`` times (config) τ is
    corrected by the miss of a simulated primitive on the nominal MJX arm (Coriolis, changing M).
 """
 
@@ -26,10 +26,10 @@ import numpy as np
 from mujoco import mjx
 
 from kmfdq import arm, dq, primitives
-from kmfdq.config import ArmConfig, ControllerConfig, ModelBasedConfig, PrimitiveConfig
+from kmfdq.config import ControllerConfig, ModelBasedConfig, Primitive
 from kmfdq.controller import Controller, Decision
 from kmfdq.regression import tangent
-from kmfdq.rollout import arm_params, primitive
+from kmfdq.robot import Arm
 
 Array = jnp.ndarray
 
@@ -84,8 +84,11 @@ def ik_best(fk, pose: Array, starts: Array, iters: int) -> tuple[Array, Array]:
     return qs[i], res[i]
 
 
-def seeds(n_starts: int, dtype) -> Array:
-    """Fixed joint-space IK starts (n_starts, 3) spread over [−π, π)³: a Halton sequence."""
+PRIMES = (2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37)
+
+
+def seeds(n_starts: int, n_joints: int, dtype) -> Array:
+    """Fixed joint-space IK starts (n_starts, n) spread over [−π, π)ⁿ: a Halton sequence."""
 
     def halton(i, base):
         x, f = 0.0, 1.0
@@ -95,7 +98,7 @@ def seeds(n_starts: int, dtype) -> Array:
             i //= base
         return x
 
-    pts = np.array([[halton(i + 1, b) for b in (2, 3, 5)] for i in range(n_starts)])
+    pts = np.array([[halton(i + 1, b) for b in PRIMES[:n_joints]] for i in range(n_starts)])
     return jnp.asarray(2 * np.pi * pts - np.pi, dtype)
 
 
@@ -111,13 +114,14 @@ def square_wave_torque(inertia: Array, step: Array, duration: float) -> Array:
     return inertia @ step * (4 / duration**2)
 
 
-def within(tau: Array, tau_max: float, cap: Array | float = 1.0) -> Array:
-    """The largest factor s ≤ cap with |s·τ_j| ≤ τ_max for every joint (cap for τ = 0)."""
-    peak = jnp.max(jnp.abs(tau))
-    return jnp.where(peak > 0, jnp.minimum(cap, tau_max / jnp.where(peak > 0, peak, 1)), cap)
+def within(tau: Array, tau_max: Array, cap: Array | float = 1.0) -> Array:
+    """The largest factor s ≤ cap with |s·τ_j| ≤ τ_max_j for every joint (cap for τ = 0)."""
+    mag = jnp.abs(tau)
+    room = jnp.min(jnp.where(mag > 0, tau_max / jnp.where(mag > 0, mag, 1), jnp.inf))
+    return jnp.minimum(cap, room)
 
 
-def plan(inertia: Array, full: Array, duration: float, tau_max: float) -> tuple[Array, Array]:
+def plan(inertia: Array, full: Array, duration: float, tau_max: Array) -> tuple[Array, Array]:
     """(τ, α): the square wave that ``inertia`` predicts moves the joints by α·full, with α ≤ 1 as
     large as |τ_j| ≤ τ_max allows (one factor for all joints: the direction is kept)."""
     tau = square_wave_torque(inertia, full, duration)
@@ -125,26 +129,25 @@ def plan(inertia: Array, full: Array, duration: float, tau_max: float) -> tuple[
     return jnp.clip(alpha * tau, -tau_max, tau_max), alpha
 
 
-def model_based(cfg: ControllerConfig, mb: ModelBasedConfig, arm_cfg: ArmConfig,
-                prim_cfg: PrimitiveConfig) -> Controller[State]:
-    """The model-based controller on the nominal arm ``arm_cfg``; σ is KMF-DQ's (``cfg.sigma``)."""
-    _, model = arm.build(arm_params(arm_cfg))
-    prim = primitive(prim_cfg)
-    lengths = np.asarray(arm_cfg.link_lengths)
-    tau_max, duration = arm_cfg.torque_limit, prim_cfg.duration
+def model_based(cfg: ControllerConfig, mb: ModelBasedConfig, nominal: Arm, prim: Primitive) -> Controller[State]:
+    """The model-based controller on the nominal arm; σ is KMF-DQ's (``cfg.sigma``)."""
+    _, model = arm.build(nominal)
+    n = nominal.n
+    limit, duration = np.asarray(nominal.torque_limit), prim.duration
 
     def fk(q):
-        return arm.dh_fk(lengths.astype(q.dtype), q)
+        return arm.dh_fk(nominal, q)
 
     def effective_inertia(q):
         """M(q) + B·d/2: the joint damping B of the wave, to first order."""
-        return mass_matrix(model, q) + arm_cfg.damping * duration / 2 * jnp.eye(q.shape[-1], dtype=q.dtype)
+        return mass_matrix(model, q) + jnp.diag(jnp.asarray([b * duration / 2 for b in nominal.damping], q.dtype))
 
     def shoot(q, full, inertia, planned):
         """(τ, α) corrected by the miss of τ simulated on the nominal arm, then rescaled together
-        as far as the limit allows (α ≤ 1: never past the goal)."""
+        as far as the limits allow (α ≤ 1: never past the goal)."""
         tau, alpha = planned
-        sim = primitives.execute(model, arm.reset(model, q), tau, prim, arm_cfg.timestep)
+        tau_max = jnp.asarray(limit, q.dtype)
+        sim = primitives.execute(model, arm.reset(model, q), tau, prim, nominal.timestep)
         tau = tau + square_wave_torque(inertia, alpha * full - wrap(sim.qpos.astype(q.dtype) - q), duration)
         s = within(tau, tau_max, 1 / alpha)
         return jnp.clip(s * tau, -tau_max, tau_max), s * alpha
@@ -152,14 +155,14 @@ def model_based(cfg: ControllerConfig, mb: ModelBasedConfig, arm_cfg: ArmConfig,
     def init(key: Array, pose: Array) -> State:
         """Multi-start IK of the first pose."""
         del key  # the IK starts are fixed
-        q, res = ik_best(fk, pose, seeds(mb.ik_starts, pose.dtype), mb.ik_iters)
+        q, res = ik_best(fk, pose, seeds(mb.ik_starts, n, pose.dtype), mb.ik_iters)
         return State(q=q, goal=q, residual=res, goal_residual=jnp.zeros_like(res), done=jnp.zeros((), bool))
 
     def decide(state: State, pose: Array, target: Array) -> tuple[Array, State, Decision]:
         """Estimate q̂, solve the goal, send the square wave toward it (zero torque once done)."""
         done = state.done | (dq.dist(pose, target) < cfg.sigma)
         # One batch of IK solves: the pose from its prediction, the target from many starts.
-        starts = jnp.concatenate([state.q[None], state.goal[None], seeds(mb.ik_starts, pose.dtype)])
+        starts = jnp.concatenate([state.q[None], state.goal[None], seeds(mb.ik_starts, n, pose.dtype)])
         poses = jnp.concatenate([pose[None], jnp.broadcast_to(target, (len(starts) - 1, 8))])
         qs, residuals = jax.vmap(lambda x, s: ik(fk, x, s, mb.ik_iters))(poses, starts)
         best = 1 + jnp.argmin(residuals[1:])
@@ -168,7 +171,7 @@ def model_based(cfg: ControllerConfig, mb: ModelBasedConfig, arm_cfg: ArmConfig,
         inertia = effective_inertia(q)
         full = wrap(goal - q)
         tau, alpha = jax.lax.fori_loop(0, mb.shoot, lambda _, p: shoot(q, full, inertia, p),
-                                       plan(inertia, full, duration, tau_max))
+                                       plan(inertia, full, duration, jnp.asarray(limit, q.dtype)))
         step = alpha * full
         ok = jnp.all(jnp.isfinite(tau)) & ~done
         tau = jnp.where(ok, tau, 0).astype(pose.dtype)

@@ -9,7 +9,6 @@ switched on for a fixed time.  One ``lax.scan`` runs both phases.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import jax
@@ -17,28 +16,9 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
+from kmfdq.config import Primitive  # the one type of a primitive's timing: the config section ``primitive:``
+
 __all__ = ["Primitive", "square_wave", "n_steps", "schedule", "execute"]
-
-
-@dataclasses.dataclass(frozen=True)
-class Primitive:
-    """Timing of one actuation primitive (eq. 18) and its settling brake; hashable, a jit static argument."""
-
-    duration: float = 0.3
-    brake: float = 0.1
-    brake_damping: float = 50.0
-
-    def __post_init__(self):
-        for name, allow_zero in (("duration", False), ("brake", True), ("brake_damping", True)):
-            value = getattr(self, name)
-            try:
-                value = float(value)
-            except (TypeError, ValueError) as e:
-                raise ValueError(f"Primitive.{name} must be a number, got {value!r}") from e
-            if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
-                bound = ">= 0" if allow_zero else "> 0"
-                raise ValueError(f"Primitive.{name} must be finite and {bound}, got {value}")
-            object.__setattr__(self, name, value)
 
 
 def square_wave(tau, t, duration):
@@ -93,7 +73,7 @@ def _like(tree, ref):
 def execute(model: mjx.Model, data: mjx.Data, tau, prim: Primitive, dt: float) -> mjx.Data:
     """Runs primitive tau (n_joints,) (eq. 18, clipped to the torque limit) from rest, then the brake; one lax.scan.
 
-    dt must be the model's time step as a Python float (e.g. ArmParams.timestep); prim and dt are
+    dt must be the model's time step as a Python float (``Arm.timestep``); prim and dt are
     static (jit with static_argnames=("prim", "dt")).  Returns the data after the brake, passed through
     mjx.forward so that its site poses belong to its final qpos (as reset's do), with the same dtypes as
     the input so that feeding it back to the jitted function does not retrace.

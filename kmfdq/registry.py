@@ -11,10 +11,9 @@ from __future__ import annotations
 import functools
 
 from kmfdq.broyden import broyden
-from kmfdq.config import CONTROLLERS, ArmConfig, BaselinesConfig, ControllerConfig, PrimitiveConfig
+from kmfdq.config import CONTROLLERS, BaselinesConfig, ControllerConfig, Primitive
 from kmfdq.controller import Controller, kmf_linear, kmfdq
-
-N_JOINTS = 3
+from kmfdq.robot import Arm
 
 
 def build(name: str, cfg) -> Controller:
@@ -25,17 +24,17 @@ def build(name: str, cfg) -> Controller:
 
 
 @functools.lru_cache(maxsize=32)
-def _build(name: str, ctrl: ControllerConfig, baselines: BaselinesConfig, arm_cfg: ArmConfig,
-           prim_cfg: PrimitiveConfig) -> Controller:
-    tau = arm_cfg.torque_limit
+def _build(name: str, ctrl: ControllerConfig, baselines: BaselinesConfig, arm: Arm, prim: Primitive) -> Controller:
+    # A model-free controller is told the joint count and the torque limits (what the motors accept), no more.
+    n, tau = arm.n, arm.torque_limit
     if name == "kmfdq":
-        return kmfdq(ctrl, N_JOINTS, tau)
+        return kmfdq(ctrl, n, tau)
     if name == "kmf_linear":
-        return kmf_linear(ctrl, N_JOINTS, tau)
+        return kmf_linear(ctrl, n, tau)
     if name == "broyden":
-        return broyden(ctrl, baselines.broyden, N_JOINTS, tau)
+        return broyden(ctrl, baselines.broyden, n, tau)
     if name == "model_based":
         from kmfdq.model_based import model_based  # the simulator, only when the model-based one is asked for
 
-        return model_based(ctrl, baselines.model_based, arm_cfg, prim_cfg)
+        return model_based(ctrl, baselines.model_based, arm, prim)
     raise AssertionError(name)  # config.CONTROLLERS lists a name this module does not build

@@ -20,7 +20,7 @@ class Reason(enum.IntEnum):
 REASONS = tuple(r.name.lower() for r in Reason)
 
 # The arrays the harness writes itself; a controller's summary entries may not reuse these names.
-HARNESS_ARRAYS = ("q_start", "q_target", "link_lengths", "link_masses", "target", "final_pose", "steps",
+HARNESS_ARRAYS = ("q_start", "q_target", "link_scale", "link_masses", "target", "final_pose", "steps",
                   "control_steps", "done_step", "done_control_step", "reached", "reason", "pos_err_m",
                   "ori_err_rad", "final_dist", "dist_trace", "tau_trace", "pose_trace", "qpos_trace",
                   "lane_steps")
@@ -51,7 +51,7 @@ def collect(trials, targets, stats, pose, final_dist, traces, summary: dict, lan
     dist, tau, poses, qpos = traces
     return dict(
         q_start=np.asarray(trials.q_start), q_target=np.asarray(trials.q_target),
-        link_lengths=np.asarray(trials.link_lengths), link_masses=np.asarray(trials.link_masses),
+        link_scale=np.asarray(trials.link_scale), link_masses=np.asarray(trials.link_masses),
         target=target, final_pose=pose,
         steps=st["steps"], control_steps=st["control_steps"],
         done_step=st["done_step"], done_control_step=st["done_control_step"],

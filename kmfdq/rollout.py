@@ -18,8 +18,9 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from kmfdq import arm, dq, primitives
-from kmfdq.config import ArmConfig, PrimitiveConfig
+from kmfdq.config import Primitive
 from kmfdq.controller import Controller
+from kmfdq.robot import Arm
 
 Array = jnp.ndarray
 
@@ -50,17 +51,6 @@ class TraceRow(NamedTuple):
     qpos: Array  # (n,) joint angles after it (figures only)
 
 
-def arm_params(cfg: ArmConfig) -> arm.ArmParams:
-    """The simulator's arm parameters for a config section."""
-    return arm.ArmParams(link_lengths=cfg.link_lengths, link_masses=cfg.link_masses, damping=cfg.damping,
-                         torque_limit=cfg.torque_limit, gravity=cfg.gravity, timestep=cfg.timestep)
-
-
-def primitive(cfg: PrimitiveConfig) -> primitives.Primitive:
-    """The primitive's timing for a config section."""
-    return primitives.Primitive(duration=cfg.duration, brake=cfg.brake, brake_damping=cfg.brake_damping)
-
-
 def trial_mesh(devices: int | None = None) -> Mesh:
     """A 1-D mesh over the first ``devices`` visible devices (all by default); axis "trials"."""
     return Mesh(np.array(jax.devices()[:devices]), ("trials",))
@@ -80,8 +70,8 @@ def finished(stats: Stats, budget: int) -> Array:
 class Rollout(NamedTuple):
     """The jitted pieces of a batched study (all functions of arrays; trial or lane axis first).
 
-    ``arms`` is a pair (link_lengths, link_masses), each (B, 3): the per-trial MJX models are made
-    from it inside each program. Arrays of all trials are sharded over ``mesh`` in contiguous
+    ``arms`` is an :class:`arm.Variation` (B, n each): the per-trial MJX models are made from it
+    inside each program. Arrays of all trials are sharded over ``mesh`` in contiguous
     blocks; ``take`` and ``put`` move lanes between those and a lane batch by per-device local
     indices (see ``sweep.run``).
     """
@@ -98,7 +88,7 @@ class Rollout(NamedTuple):
 
 
 @functools.lru_cache(maxsize=16)
-def make_rollout(arm_cfg: ArmConfig, prim_cfg: PrimitiveConfig, ctrl: Controller, chunk: int,
+def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller, chunk: int,
                  devices: int | None = None) -> Rollout:
     """The batched rollout of the controller ``ctrl`` on the arm: starts, FK targets, chunks of steps.
 
@@ -109,15 +99,14 @@ def make_rollout(arm_cfg: ArmConfig, prim_cfg: PrimitiveConfig, ctrl: Controller
     device) is the number of primitives the loop ran. Cached on its (hashable) arguments, so
     repeated runs of one config reuse the compiled code; the budget is a run-time argument.
     """
-    params = arm_params(arm_cfg)
-    prim = primitive(prim_cfg)
-    _, base = arm.build(params)
-    _, in_axes = arm.instances(base, jnp.ones((1, 3)), jnp.ones((1, 3)))
+    _, base = arm.build(desc)
+    one = jnp.ones((1, desc.n))
+    _, in_axes = arm.instances(base, desc, arm.Variation(one, one))
     mesh = trial_mesh(devices)
     local = functools.partial(jax.shard_map, mesh=mesh, check_vma=False)
 
     def models(arms):
-        return arm.instances(base, *arms)[0]
+        return arm.instances(base, desc, arms)[0]
 
     def start_one(model, q, key):
         data = arm.reset(model, q)
@@ -133,7 +122,7 @@ def make_rollout(arm_cfg: ArmConfig, prim_cfg: PrimitiveConfig, ctrl: Controller
         st = st._replace(done_step=jnp.where(reached, st.steps, st.done_step),
                          done_control_step=jnp.where(reached, st.control_steps, st.done_control_step))
         active = ~decision.done & ~st.nan & (st.control_steps < budget)
-        data = primitives.execute(model, c.data, tau, prim, params.timestep)
+        data = primitives.execute(model, c.data, tau, prim, desc.timestep)
         pose = arm.observe(data)
         ok = jnp.all(jnp.isfinite(pose))
         recorded = ctrl.record(decided, c.pose, tau, pose)

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from kmfdq import dq, registry, results, rollout, trials
+from kmfdq import arm, dq, registry, results, rollout, trials
 from kmfdq.config import SweepConfig
 from kmfdq.controller import Controller
 from kmfdq.rollout import TraceRow
@@ -50,7 +50,7 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
     block = math.ceil(n / ndev)  # trials per device; trial i sits on device i // block
     width = cfg.run.lanes  # per device
     draws = rollout.shard(trials.sample(cfg, first + jnp.arange(block * ndev)), ro.mesh)
-    arms = (draws.link_lengths, draws.link_masses)
+    arms = arm.Variation(draws.link_scale, draws.link_masses)
     targets = ro.fk(arms, draws.q_target)
     carry = ro.start(arms, draws.q_start, draws.key)
     real = np.arange(block * ndev) < n  # the rest pads the last block and never runs

@@ -22,29 +22,38 @@ class Trials(NamedTuple):
 
     q_start: Array  # (B, n)
     q_target: Array  # (B, n)
-    link_lengths: Array  # (B, n)
+    link_scale: Array  # (B, n) factor on each link's DH lengths
     link_masses: Array  # (B, n)
     key: Array  # (B,) controller keys
 
 
 def sample(cfg: SweepConfig, indices: Array, dtype=None) -> Trials:
-    """Starts, targets, arm variations and controller keys of trials ``indices``."""
+    """Starts, targets, arm variations and controller keys of trials ``indices``.
+
+    Starts and targets lie within the trials' bounds (by default the arm's joint ranges); a target
+    offset from the start is clipped to the joint ranges when the arm enforces them.
+    """
     dtype = dtype or jnp.zeros(()).dtype
     t, a = cfg.trials, cfg.arm
+    n = a.n
+    b = t.bounds(a)
     seed_key = jax.random.key(cfg.seed)
     deg = lambda v: jnp.deg2rad(jnp.asarray(v, dtype))
 
     def one(i):
         ks = jax.random.split(jax.random.fold_in(seed_key, i), 5)
-        q0 = jax.random.uniform(ks[0], (3,), dtype, deg(t.start_low_deg), deg(t.start_high_deg))
+        q0 = jax.random.uniform(ks[0], (n,), dtype, deg(b["start_low_deg"]), deg(b["start_high_deg"]))
         if t.target_offset_deg is None:
-            q1 = jax.random.uniform(ks[1], (3,), dtype, deg(t.target_low_deg), deg(t.target_high_deg))
+            q1 = jax.random.uniform(ks[1], (n,), dtype, deg(b["target_low_deg"]), deg(b["target_high_deg"]))
         else:
-            off = jax.random.uniform(ks[1], (3,), dtype, -1, 1) * deg(t.target_offset_deg)
+            off = jax.random.uniform(ks[1], (n,), dtype, -1, 1) * deg(t.target_offset_deg)
             q1 = q0 + off
-        spread = lambda k, s: 1 + s * jax.random.uniform(k, (3,), dtype, -1, 1)
-        lengths = jnp.asarray(a.link_lengths, dtype) * spread(ks[2], a.link_length_spread)
+            if a.joint_limits:
+                lo, hi = zip(*a.joint_range_deg)
+                q1 = jnp.clip(q1, deg(lo), deg(hi))
+        spread = lambda k, s: 1 + s * jax.random.uniform(k, (n,), dtype, -1, 1)
+        scale = spread(ks[2], a.link_length_spread)
         masses = jnp.asarray(a.link_masses, dtype) * spread(ks[3], a.link_mass_spread)
-        return Trials(q0, q1, lengths, masses, ks[4])
+        return Trials(q0, q1, scale, masses, ks[4])
 
     return jax.vmap(one)(indices)

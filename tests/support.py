@@ -1,8 +1,12 @@
-"""What the DQ and quaternion test modules share."""
+"""What the test modules share."""
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
+
+from kmfdq import arm
+from kmfdq import primitives as P
 
 
 def ambient_dtype():
@@ -31,3 +35,21 @@ def check_derivatives(name, f, args):
     res = all_finite(*args)
     bad = {k: np.nonzero(~np.asarray(v))[0].tolist() for k, v in res.items() if not np.all(np.asarray(v))}
     assert not bad, f"{name}: non-finite at point indices {bad}"
+
+
+def native_rollout(params, qpos, tau, prim):
+    """Reference: mj_step loop on the same MJCF with the same per-step torques and the same brake."""
+    m = mujoco.MjModel.from_xml_string(arm.mjcf(params))
+    d = mujoco.MjData(m)
+    d.qpos[:] = qpos
+    mujoco.mj_forward(m, d)
+    factor, braking = P.schedule(prim, params.timestep)
+    tau = np.clip(tau, -np.asarray(params.torque_limit), np.asarray(params.torque_limit))
+    normal = m.dof_damping.copy()
+    for f, b in zip(factor, braking):
+        m.dof_damping[:] = prim.brake_damping if b else normal
+        d.ctrl[:] = f * tau
+        mujoco.mj_step(m, d)
+    m.dof_damping[:] = normal
+    mujoco.mj_forward(m, d)  # as execute does: site poses of the final qpos
+    return m, d

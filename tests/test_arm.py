@@ -10,10 +10,12 @@ import jax
 import jax.numpy as jnp
 from mujoco import mjx
 
-from kmfdq import arm, dq, quat
+from kmfdq import arm, dq, quat, robot
 from kmfdq import primitives as P
+from kmfdq.errors import ConfigError
+from support import native_rollout
 
-PARAMS = arm.ArmParams()
+PARAMS = robot.Arm()
 PRIM = P.Primitive()
 RESIDUAL_SPEED_BOUND = 0.1  # rad/s, max |qvel| after the 0.1 s brake; measured worst ~0.06 (experiments/bench_sim.py)
 
@@ -36,24 +38,14 @@ Q0 = np.deg2rad(np.array([[125.0, 0.0, -15.0], [30, 40, 50], [-90, 20, -60], [10
                           [0, 0, 0], [-170, 90, 45], [60, -30, -90], [135, -60, 50]]))
 TAU = np.array([[6.0, -4.0, 3.0], [-2, 8, -9], [10, 10, -10], [-10, 10, 10],
                 [10, -10, 10], [3, 0, -7], [14, -25, 0.5], [-10, -10, -10]])  # row 6 exceeds the limit
+VARIATION = arm.Variation(LENGTHS / 0.5, MASSES)  # the eight arms as the paper arm's per-link factors
 
 
-def native_rollout(params, qpos, tau, prim):
-    """Reference: mj_step loop on the same MJCF with the same per-step torques and the same brake."""
-    m = mujoco.MjModel.from_xml_string(arm.mjcf(params))
-    d = mujoco.MjData(m)
-    d.qpos[:] = qpos
-    mujoco.mj_forward(m, d)
-    factor, braking = P.schedule(prim, params.timestep)
-    tau = np.clip(tau, -params.torque_limit, params.torque_limit)
-    normal = m.dof_damping.copy()
-    for f, b in zip(factor, braking):
-        m.dof_damping[:] = prim.brake_damping if b else normal
-        d.ctrl[:] = f * tau
-        mujoco.mj_step(m, d)
-    m.dof_damping[:] = normal
-    mujoco.mj_forward(m, d)  # as execute does: site poses of the final qpos
-    return m, d
+def paper_arm(lengths, masses=(1.0, 1.0, 1.0)) -> robot.Arm:
+    """The paper's arm with other link lengths and masses, as its own DH table."""
+    rows = [robot.DH(float(a), 0.0, alpha) for a, alpha in zip(lengths, (0.0, 90.0, 0.0))]
+    return robot.Arm(dh=rows, link_masses=tuple(float(m) for m in masses), torque_limit=10.0,
+                     joint_range_deg=PARAMS.joint_range_deg, joint_limits=False)
 
 
 def native_pose(d):
@@ -99,7 +91,7 @@ def single(model, traces):
 def batch(model):
     """The eight instances after one primitive each, all in one vmapped, jitted call."""
     _, mx = model
-    bm, axes = arm.instances(mx, LENGTHS, MASSES)
+    bm, axes = arm.instances(mx, PARAMS, VARIATION)
     reset = jax.vmap(arm.reset, in_axes=(axes, 0))
     execute = jax.vmap(P.execute, in_axes=(axes, 0, 0, None, None))
     run = jax.jit(lambda m, q, t: execute(m, reset(m, q), t, PRIM, PARAMS.timestep))
@@ -108,21 +100,24 @@ def batch(model):
 
 
 def test_params_validate():
-    with pytest.raises(ValueError, match="link_lengths"):
-        arm.ArmParams(link_lengths=(0.5, -0.5, 0.5))
-    with pytest.raises(ValueError, match="link_masses"):
-        arm.ArmParams(link_masses=(1.0, 1.0))
-    with pytest.raises(ValueError, match="torque_limit"):
-        arm.ArmParams(torque_limit=0.0)
-    with pytest.raises(ValueError, match="timestep"):
-        arm.ArmParams(timestep=float("nan"))
-    with pytest.raises(ValueError, match="damping"):
-        arm.ArmParams(damping=-1.0)
-    with pytest.raises(ValueError, match="brake_damping"):
+    with pytest.raises(ConfigError, match="dh\\[1\\].a"):
+        robot.Arm(dh=[robot.DH(0.5, 0, 0), dict(a=float("inf"), d=0, alpha_deg=0)], link_masses=(1, 1),
+                  torque_limit=1.0)
+    with pytest.raises(ConfigError, match="link_masses"):
+        robot.Arm(link_masses=(1.0, 1.0))
+    with pytest.raises(ConfigError, match="torque_limit"):
+        robot.Arm(torque_limit=0.0)
+    with pytest.raises(ConfigError, match="timestep"):
+        robot.Arm(timestep=float("nan"))
+    with pytest.raises(ConfigError, match="damping"):
+        robot.Arm(damping=-1.0)
+    with pytest.raises(ConfigError, match="brake_damping"):
         P.Primitive(brake_damping=-1.0)
-    with pytest.raises(ValueError, match="duration"):
+    with pytest.raises(ConfigError, match="duration"):
         P.Primitive(duration=0.0)
-    assert hash(arm.ArmParams(link_lengths=[0.5, 0.5, 0.5])) == hash(PARAMS)
+    # one description, however it is spelled: hashable, so a jit static argument
+    assert hash(robot.Arm(preset="paper3", link_masses=[1, 1, 1], torque_limit=[10, 10, 10])) == hash(PARAMS)
+    assert paper_arm((0.5, 0.5, 0.5)).dh == PARAMS.dh
 
 
 def test_square_wave_eq18():
@@ -149,12 +144,13 @@ def test_schedule_is_eq18_per_step(dt):
 
 
 def test_mjcf_site_is_dh_frame3():
-    m = mujoco.MjModel.from_xml_string(arm.mjcf(arm.ArmParams(link_lengths=(0.4, 0.6, 0.3))))
+    other = paper_arm((0.4, 0.6, 0.3))
+    m = mujoco.MjModel.from_xml_string(arm.mjcf(other))
     d = mujoco.MjData(m)
     for q in np.random.default_rng(0).uniform(-np.pi, np.pi, (10, 3)):
         d.qpos[:] = q
         mujoco.mj_kinematics(m, d)
-        rot, pos = arm.dh_fk_matrix(np.array([0.4, 0.6, 0.3]), q)
+        rot, pos = arm.dh_fk_matrix(other, q)
         np.testing.assert_allclose(d.site_xpos[0], pos, atol=1e-6)
         np.testing.assert_allclose(d.site_xmat[0].reshape(3, 3), rot, atol=1e-6)
 
@@ -170,7 +166,7 @@ def test_fk_reproduces_table2(model, fk, record_metric):
                np.abs(np.asarray(quat.to_euler_xyz(dq.rotation(x))) - euler).max(), 1e-3)
         np.testing.assert_allclose(np.asarray(dq.translation(x)), pos, atol=1e-3)
         np.testing.assert_allclose(np.asarray(quat.to_euler_xyz(dq.rotation(x))), euler, atol=1e-3)
-        assert dq.dist(x, arm.dh_fk(jnp.asarray(PARAMS.link_lengths), jnp.asarray(q))) < 1e-5
+        assert dq.dist(x, arm.dh_fk(PARAMS, jnp.asarray(q))) < 1e-5
 
 
 def test_mjx_matches_native_rollout(model, single, fk, record_metric):
@@ -190,7 +186,7 @@ def test_mjx_matches_native_rollout(model, single, fk, record_metric):
 
 def test_instances_fields_equal_compiled(model):
     mj_base, mx = model
-    bm, axes = arm.instances(mx, LENGTHS, MASSES)
+    bm, axes = arm.instances(mx, PARAMS, VARIATION)
     batched = {jax.tree_util.keystr(path, simple=True) for path, _ in jax.tree_util.tree_leaves_with_path(axes)}
     assert batched == set(arm.INSTANCE_FIELDS)
     # fields MuJoCo derives that differ between arms but enter no dynamics of this constraint-free arm
@@ -198,8 +194,7 @@ def test_instances_fields_equal_compiled(model):
               "geom_aabb", "geom_pos", "geom_rbound", "geom_size"}
     mjx_fields = {f.name for f in dataclasses.fields(mjx.Model)}  # what MJX carries over from MjModel
     for i in range(B):
-        m = mujoco.MjModel.from_xml_string(
-            arm.mjcf(arm.ArmParams(link_lengths=tuple(LENGTHS[i]), link_masses=tuple(MASSES[i]))))
+        m = mujoco.MjModel.from_xml_string(arm.mjcf(paper_arm(LENGTHS[i], MASSES[i])))
         for name in arm.INSTANCE_FIELDS:
             np.testing.assert_allclose(np.asarray(getattr(bm, name)[i]), getattr(m, name), rtol=1e-6, atol=1e-9)
         differing = {n for n in mjx_fields if isinstance(getattr(m, n, None), np.ndarray)
@@ -211,8 +206,7 @@ def test_instances_fields_equal_compiled(model):
 def test_instances_match_their_native_models(batch, record_metric):
     _, data, poses = batch
     for i in range(B):
-        params = arm.ArmParams(link_lengths=tuple(LENGTHS[i]), link_masses=tuple(MASSES[i]))
-        _, d = native_rollout(params, Q0[i], TAU[i], PRIM)
+        _, d = native_rollout(paper_arm(LENGTHS[i], MASSES[i]), Q0[i], TAU[i], PRIM)
         # joint angles of the light, fast arms drift up to ~7e-5 rad in float32 (1e-13 in float64)
         np.testing.assert_allclose(np.asarray(data.qpos[i]), d.qpos, atol=5e-4)
         pos, rot = pose_error(poses[i], native_pose(d))

@@ -54,7 +54,7 @@ def test_broyden_fits_the_exploration_then_steps_to_the_subgoal():
     s = c.init(jax.random.key(0), p)
     for _ in range(CFG.initial_explore):
         tau, s, d = decide(s, p, target)
-        assert bool(d.exploring) and np.all(np.abs(np.asarray(tau)) <= CFG.explore_torque)
+        assert bool(d.exploring) and np.all(np.abs(np.asarray(tau)) <= CFG.explore_scale * 10.0)
         p_next = linear_arm(p, tau)
         s = record(s, p, tau, p_next)
         p = p_next

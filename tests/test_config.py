@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from kmfdq import config
+from kmfdq import config, robot
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -25,7 +25,7 @@ def test_round_trip_through_yaml(tmp_path):
 
 def test_defaults_fill_omitted_keys():
     cfg = config.from_dict(config.SweepConfig, {"trials": {"n": 8, "budget": 30}})
-    assert cfg.trials.n == 8 and cfg.controller.k == 4 and cfg.arm.link_lengths == (0.5, 0.5, 0.5)
+    assert cfg.trials.n == 8 and cfg.controller.k == 4 and cfg.arm.dh == robot.PRESETS["paper3"]["dh"]
 
 
 @pytest.mark.parametrize(
@@ -40,12 +40,31 @@ def test_defaults_fill_omitted_keys():
         ({"controller": {"k": 300}}, "controller.k", "k ≤ controller.memory"),
         ({"controller": {"sigma": 0}}, "controller.sigma", "σ > 0"),
         ({"controller": {"sigma": -0.1}}, "controller.sigma", "σ > 0"),
-        ({"controller": {"initial_explore": -2}}, "controller.initial_explore", "at least k"),
+        ({"controller": {"initial_explore": 2}}, "controller.initial_explore", "at least k"),
         ({"controller": {"regression": {"tol": "small"}}}, "controller.regression.tol", "a number"),
-        ({"arm": {"link_lengths": [0.5, -1, 0.5]}}, "arm.link_lengths", "positive"),
-        ({"arm": {"link_lengths": [0.5, 0, 0.5]}}, "arm.link_lengths", "positive"),
-        ({"arm": {"link_lengths": 0.5}}, "arm.link_lengths", "a list"),
+        ({"arm": {"link_masses": [0.5, -1, 0.5]}}, "arm.link_masses", "masses > 0"),
+        ({"arm": {"link_masses": [0.5, 0, 0.5]}}, "arm.link_masses", "masses > 0"),
+        ({"arm": {"link_masses": 0.5}}, "arm.link_masses", "a list"),
         ({"arm": {"gravity": "no"}}, "arm.gravity", "true or false"),
+        ({"arm": {"dh": [{"a": 0.5, "d": 0}] * 3}}, "arm.dh[0].alpha_deg", "missing"),
+        ({"arm": {"dh": [{"a": 0.5, "d": 0, "alpha_deg": 0, "theta": 1}] * 3}}, "arm.dh[0].theta", "unknown key"),
+        ({"arm": {"dh": [{"a": float("inf"), "d": 0, "alpha_deg": 0}] * 3}}, "arm.dh[0].a", "finite"),
+        ({"arm": {"dh": [{"a": 0.5, "d": 0, "alpha_deg": 0}]}}, "arm.dh", "2 to 12 joint rows"),
+        ({"arm": {"dh": [{"a": 0.5, "d": 0, "alpha_deg": 0}] * 13}}, "arm.dh", "2 to 12 joint rows"),
+        ({"arm": {"dh": [{"a": 0.5, "d": 0, "alpha_deg": 0}] * 2}}, "arm.link_masses", "no preset"),
+        ({"arm": {"preset": "ur10"}}, "arm.preset", "one of"),
+        ({"arm": {"convention": "craig"}}, "arm.convention", "one of"),
+        ({"arm": {"link_masses": [1, 1]}}, "arm.link_masses", "a list of 3"),
+        ({"arm": {"torque_limit": [1, 2, 3, 4]}}, "arm.torque_limit", "a list of 3"),
+        ({"arm": {"friction": -1}}, "arm.friction", "≥ 0"),
+        ({"arm": {"joint_range_deg": [[0, -1], [0, 1], [0, 1]]}}, "arm.joint_range_deg[0]", "lo < hi"),
+        ({"arm": {"joint_range_deg": [[0, 1], [0, 1]]}}, "arm.joint_range_deg", "3 [lo, hi] pairs"),
+        ({"arm": {"tool": [0, 0]}}, "arm.tool", "3 finite coordinates"),
+        ({"arm": {"preset": "ur5e"}, "trials": {"start_low_deg": [0, 0, 0]}}, "trials.start_low_deg", "6 joint bounds"),
+        ({"arm": {"joint_range_deg": [[-90, 90]] * 3}, "trials": {"start_low_deg": [-180, -1, -1]}},
+         "trials.start_low_deg", "within arm.joint_range_deg"),
+        ({"arm": {"preset": "planar2"}, "controller": {"k": 4, "initial_explore": 3}}, "controller.initial_explore",
+         "at least k"),
         ({"arm": {"timestep": float("nan")}}, "arm.timestep", "finite"),
         ({"trials": {"budget": 500}}, "controller.memory", "room for every primitive"),
         ({"trials": {"start_low_deg": [0, 0, 0], "start_high_deg": [-1, 0, 0]}}, "trials.start_high_deg", "bounds"),
@@ -57,6 +76,26 @@ def test_bad_values_name_the_key(data, key, expected):
     msg = str(e.value)
     assert msg.startswith(key + ":"), msg
     assert expected in msg, msg
+
+
+def test_presets_and_overrides():
+    ur = config.from_dict(config.SweepConfig, {"arm": {"preset": "ur5e", "link_masses": [1, 2, 3, 4, 5, 6]}})
+    assert ur.arm.dh == robot.PRESETS["ur5e"]["dh"] and ur.arm.link_masses == (1, 2, 3, 4, 5, 6)
+    assert ur.arm.torque_limit == (150, 150, 150, 28, 28, 28) and not ur.arm.joint_limits
+    assert ur.controller.k == 7 and ur.controller.initial_explore == 14  # n + 1 and 2·(n + 1) for n = 6
+    b = ur.trials.bounds(ur.arm)
+    assert b["start_low_deg"] == (-360,) * 6 and b["target_high_deg"] == (360,) * 6  # the joint ranges
+    # ranges given by the user switch the limits on; a preset's are there to draw from
+    on = config.from_dict(config.SweepConfig, {"arm": {"joint_range_deg": [[-90, 90]] * 3}})
+    assert on.arm.joint_limits and on.arm.preset == "paper3"
+    assert config.from_dict(config.SweepConfig, {"arm": {"preset": "panda", "joint_limits": True}}).arm.joint_limits
+    custom = config.from_dict(config.SweepConfig, {"arm": {
+        "dh": [{"a": 0.3, "d": 0.1, "alpha_deg": 90, "offset_deg": 10}] * 4, "link_masses": [1] * 4,
+        "torque_limit": 5, "convention": "modified"}})
+    assert custom.arm.preset is None and custom.arm.n == 4 and custom.arm.torque_limit == (5.0,) * 4
+    assert custom.arm.joint_range_deg == ((-180.0, 180.0),) * 4
+    # the resolved arm written back loads to the same arm
+    assert config.from_dict(config.SweepConfig, config.to_dict(custom)) == custom
 
 
 def test_polygon_needs_targets_and_memory():

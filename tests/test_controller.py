@@ -49,7 +49,7 @@ def test_explores_first_then_regresses():
     s = CTRL.init(jax.random.key(0), p)
     for i in range(CFG.initial_explore):
         tau, s, d = DECIDE(s, p, target)
-        assert bool(s.exploring) and bool(d.exploring) and not bool(d.done) and np.all(np.abs(np.asarray(tau)) <= CFG.explore_torque)
+        assert bool(s.exploring) and bool(d.exploring) and not bool(d.done) and np.all(np.abs(np.asarray(tau)) <= CFG.explore_scale * 10.0)
         # A fake arm whose displacement is linear in the torque.
         p2 = dq.mul(p, pose(0.05 * tau[2], 0.01 * tau))
         s = RECORD(s, p, tau, p2)

@@ -25,7 +25,7 @@ SMALL = {
     "run": {"chunk": 8, "lanes": 8},
 }
 CFG = config.from_dict(SweepConfig, SMALL)
-TAU_MAX = CFG.arm.torque_limit
+TAU_MAX = CFG.arm.torque_limit[0]  # the same on every joint
 
 # Eight trials on the nominal arm: random starts and goals near (rows 0-3) or far (4-5); row 6 starts
 # stretched out (q = 0) with a goal π away on every joint (the wrap's edge); row 7's target is its pose.
@@ -47,7 +47,7 @@ def step():
     dtype = ambient_dtype()
     ctrl = registry.build("model_based", CFG)
     ro = rollout.make_rollout(CFG.arm, CFG.primitive, ctrl, CFG.run.chunk)  # as sweep.run makes it
-    arms = tuple(jnp.asarray(np.tile(v, (8, 1)), dtype) for v in (CFG.arm.link_lengths, CFG.arm.link_masses))
+    arms = arm.Variation(jnp.ones((8, 3), dtype), jnp.asarray(np.tile(CFG.arm.link_masses, (8, 1)), dtype))
     arms, q, goal = rollout.shard((arms, jnp.asarray(Q, dtype), jnp.asarray(GOAL, dtype)), ro.mesh)
     keys = rollout.shard(jax.random.split(jax.random.key(0), 8), ro.mesh)
     start = ro.start(arms, q, keys)
@@ -71,7 +71,7 @@ def test_ik_recovers_the_joint_angles_of_a_pose(step):
 
 def test_mass_matrix_equals_native_mujoco():
     dtype = ambient_dtype()
-    mj_model, model = arm.build(rollout.arm_params(CFG.arm), dtype)
+    mj_model, model = arm.build(CFG.arm, dtype)
     got = np.asarray(jax.jit(jax.vmap(lambda q: mb.mass_matrix(model, q)))(jnp.asarray(Q, dtype)))
     data = mujoco.MjData(mj_model)
     for q, m in zip(Q, got):

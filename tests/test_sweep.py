@@ -94,7 +94,7 @@ def hundred():
     return sweep.run(config.from_dict(config.SweepConfig, {**SMALL, "trials": {**SMALL["trials"], "n": 100}}))
 
 
-TRAJECTORY = ("q_start", "q_target", "link_lengths", "link_masses", "target", "final_pose", "steps",
+TRAJECTORY = ("q_start", "q_target", "link_scale", "link_masses", "target", "final_pose", "steps",
               "control_steps", "done_step", "reason", "reexplored", "dist_trace", "tau_trace", "pose_trace",
               "qpos_trace")
 
@@ -219,8 +219,9 @@ def test_sharded_over_two_devices_gives_the_same_results(hundred):
     assert p.returncode == 0, p.stderr[-3000:]
     two = {k: np.asarray(v, hundred[k].dtype) for k, v in json.loads(p.stdout.strip().splitlines()[-1]).items()}
     one = {k: hundred[k][:16] for k in two}
-    for key in ("q_start", "q_target", "target", "steps", "control_steps", "done_step", "reason", "reexplored"):
+    for key in ("q_start", "q_target", "steps", "control_steps", "done_step", "reason", "reexplored"):
         np.testing.assert_array_equal(two[key], one[key], err_msg=key)
+    np.testing.assert_allclose(two["target"], one["target"], atol=1e-6)  # FK: the 2-partition program's round-off
     explore = cfg["controller"]["initial_explore"]
     np.testing.assert_array_equal(two["tau_trace"][:, :explore], one["tau_trace"][:, :explore])
     # XLA compiles the 2-partition program apart from the 1-device one, so the two may differ at
@@ -246,7 +247,7 @@ def test_compare_runs_each_controller_on_identical_trials(tmp_path, small_run):
     r8 = np.load(out / "arrays.npz")
     for name, r in runs.items():
         assert (tmp_path / "cmp" / name / "arrays.npz").is_file()
-        for key in ("q_start", "q_target", "target", "link_lengths"):
+        for key in ("q_start", "q_target", "target", "link_scale"):
             np.testing.assert_array_equal(r.arrays[key], r8[key], err_msg=f"{name}: {key}")
         assert not np.any(r.arrays["reason"] == results.Reason.NAN), name
         assert r.metrics["success_rate_control_steps"] > 0, name
