@@ -43,7 +43,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from mujoco import rollout as mj_rollout  # noqa: E402
 
-from kmfdq import arm, compile_cache, config, primitives, registry, results, rollout, sweep  # noqa: E402
+from kmfdq import arm, compile_cache, config, primitives, registry, results, sweep  # noqa: E402
 from kmfdq.controller import Controller, Decision  # noqa: E402
 
 COMPILE_SNIPPET = """

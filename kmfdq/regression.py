@@ -72,6 +72,8 @@ rank-deficient Ψ (repeated or identity observations) still gives finite gradien
 
 from __future__ import annotations
 
+import math
+
 from typing import NamedTuple
 
 import jax
@@ -117,7 +119,11 @@ def initial_guess(q_d: Array, Q: Array) -> Array:
     g = psi.T @ psi
     k = g.shape[-1]
     eps = jnp.finfo(g.dtype).eps
-    lam = _RIDGE * jnp.trace(g) / k + jnp.finfo(g.dtype).tiny / eps
+    # More than 6 displacements span at most the 6-D tangent space: their Gram matrix is singular by
+    # construction, and a ridge at round-off level leaves null-space components of size round-off/λ
+    # (inf or NaN in float32). There, a ridge of √eps gives the minimum-norm fit to within √eps.
+    ridge = _RIDGE if k <= 6 else max(_RIDGE, math.sqrt(float(eps)))
+    lam = ridge * jnp.trace(g) / k + jnp.finfo(g.dtype).tiny / eps
     return jnp.linalg.solve(g + lam * jnp.eye(k, dtype=g.dtype), psi.T @ y)
 
 

@@ -49,9 +49,11 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
     ndev = ro.mesh.devices.size
     block = math.ceil(n / ndev)  # trials per device; trial i sits on device i // block
     width = cfg.run.lanes  # per device
-    draws = rollout.shard(trials.sample(cfg, first + jnp.arange(block * ndev)), ro.mesh)
+    draws = trials.sample(cfg, first + jnp.arange(block * ndev))
     arms = arm.Variation(draws.link_scale, draws.link_masses)
+    # FK on one device, then shard: a trial's target pose does not depend on the device count
     targets = ro.fk(arms, draws.q_target)
+    draws, arms, targets = rollout.shard((draws, arms, targets), ro.mesh)
     carry = ro.start(arms, draws.q_start, draws.key)
     real = np.arange(block * ndev) < n  # the rest pads the last block and never runs
     host = Traces(n, h, block, carry)

@@ -9,11 +9,13 @@ Kept generic on purpose (the DQ algebra, MJX arm and regression tests all share 
   of a jitted function compiles, which would otherwise trip hypothesis' per-example deadline.
 * A session-wide ``record_metric`` fixture: tests report measured numbers (largest oracle errors,
   timings, ...) with a bound, and pytest prints one summary table at the end of the run, with or
-  without ``-s``.
+  without ``-s``; under pytest-xdist (``-n``, the default in pyproject.toml) each worker sends its
+  numbers to the controller, which merges them into the one table.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 from pathlib import Path
@@ -57,6 +59,17 @@ def _record(name: str, value: float, bound: float | None = None, *, worse: str =
 def record_metric():
     """``record_metric(name, value, bound=None, worse="max", note="")``: report a number in the summary."""
     return _record
+
+
+def pytest_sessionfinish(session):
+    if hasattr(session.config, "workeroutput"):  # an xdist worker: hand the metrics to the controller
+        session.config.workeroutput["kmfdq_metrics"] = json.dumps(_METRICS)
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error):
+    for name, (value, bound, worse, note) in json.loads(node.workeroutput.get("kmfdq_metrics", "{}")).items():
+        _record(name, value, bound, worse=worse, note=note)
 
 
 def pytest_terminal_summary(terminalreporter):

@@ -9,6 +9,21 @@ from kmfdq import arm
 from kmfdq import primitives as P
 
 
+# The small study the harness tests share (one controller/arm/chunk setting, so they share compiled
+# code: the budget is a run-time argument).
+SMALL = {
+    "seed": 3,
+    "trials": {"n": 8, "budget": 30},
+    "controller": {"memory": 48, "initial_explore": 4, "reexplore_max": 4},
+    "run": {"chunk": 8, "lanes": 8},
+}
+
+# What a trial's result is: the arrays compared across batches, device counts and entry points.
+TRAJECTORY = ("q_start", "q_target", "link_scale", "link_masses", "target", "final_pose", "steps",
+              "control_steps", "done_step", "reason", "reexplored", "dist_trace", "tau_trace", "pose_trace",
+              "qpos_trace")
+
+
 def ambient_dtype():
     """The ambient float dtype (float32, or float64 under JAX_ENABLE_X64=1)."""
     return jnp.zeros(()).dtype

@@ -15,15 +15,8 @@ from kmfdq import arm, config, registry, rollout, study
 from kmfdq import model_based as mb
 from kmfdq.config import SweepConfig
 
-from support import ambient_dtype
+from support import SMALL, ambient_dtype  # the harness tests' small study: shared programs
 
-# The small study of tests/test_sweep.py, reused as it is (the compiled programs are shared).
-SMALL = {
-    "seed": 3,
-    "trials": {"n": 8, "budget": 30},
-    "controller": {"memory": 48, "initial_explore": 4, "reexplore_max": 4},
-    "run": {"chunk": 8, "lanes": 8},
-}
 CFG = config.from_dict(SweepConfig, SMALL)
 TAU_MAX = CFG.arm.torque_limit[0]  # the same on every joint
 

@@ -331,3 +331,21 @@ def test_initial_guess_is_the_tangent_least_squares():
         np.testing.assert_allclose(w0, ref.tangent_guess(q_d[i], Q[i]), rtol=1e-3 if not X64 else 1e-9,
                                    atol=1e-4 if not X64 else 1e-10)
         assert np.max(np.abs(w0 - w_star[i])) <= 1e-2
+
+
+def test_more_displacements_than_tangent_dimensions():
+    """k > 6 (a 6- or 7-joint arm's k = n + 1): the tangent Gram matrix is singular by construction.
+
+    The saved case is the UR5e study's first NaN (float32, k = 7; with a round-off-level ridge the
+    initial guess was inf/NaN); with it, 16 random k = 7 problems, one batch: finite and feasible.
+    """
+    case = np.load(Path(__file__).parent / "data" / "dqreg_k7_ur5e.npz")
+    q_d, Q, _, _ = ref.make_problems(7, 16, k=7)
+    A = np.random.default_rng(7).uniform(-10, 10, (16, 6, 7))
+    tau = np.full((16, 6), 5.0)
+    batch = [np.concatenate([case[c][None], x]) for c, x in (("desired", q_d), ("psi", Q), ("A", A), ("limit", tau))]
+    q_d, Q, A, tau = (jnp.asarray(x, DTYPE) for x in batch)
+    out = jax.jit(jax.vmap(dqreg))(q_d, Q, A, tau)
+    assert bool(jnp.all(jnp.isfinite(out.w))) and bool(jnp.all(jnp.isfinite(out.residual)))
+    assert float(out.residual[0]) <= 1e-5  # the saved case is reachable
+    assert bool(jnp.all(jnp.abs(jnp.einsum("bjk,bk->bj", A, out.w)) <= tau * (1 + 1e-4)))

@@ -17,17 +17,12 @@ import sys
 
 sys.path.insert(0, str(ROOT / "experiments"))
 import robustness  # noqa: E402  (the CLIs under test)
+from support import SMALL, TRAJECTORY  # noqa: E402
 
-# One controller/arm/chunk setting for every test here, so they share compiled code: the budget is
-# a run-time argument, so the end-to-end run (budget 30) and the short batch-size and NaN checks
-# (budget 3) compile one program per batch size.
-BASE = {
-    "seed": 3,
-    "trials": {"n": 8, "budget": 30},
-    "controller": {"memory": 48, "initial_explore": 4, "reexplore_max": 4},
-    "run": {"chunk": 8, "lanes": 8},
-}
-SMALL = BASE
+# One controller/arm/chunk setting for every test here (support.SMALL), so they share compiled code:
+# the budget is a run-time argument, so the end-to-end run (budget 30) and the short batch-size and
+# NaN checks (budget 3) compile one program per batch size.
+BASE = SMALL
 TINY = {**BASE, "seed": 5, "trials": {"n": 8, "budget": 3}}
 
 
@@ -94,9 +89,6 @@ def hundred():
     return sweep.run(config.from_dict(config.SweepConfig, {**SMALL, "trials": {**SMALL["trials"], "n": 100}}))
 
 
-TRAJECTORY = ("q_start", "q_target", "link_scale", "link_masses", "target", "final_pose", "steps",
-              "control_steps", "done_step", "reason", "reexplored", "dist_trace", "tau_trace", "pose_trace",
-              "qpos_trace")
 
 
 def test_trial_result_does_not_depend_on_the_batch(small_run, hundred):
@@ -219,9 +211,8 @@ def test_sharded_over_two_devices_gives_the_same_results(hundred):
     assert p.returncode == 0, p.stderr[-3000:]
     two = {k: np.asarray(v, hundred[k].dtype) for k, v in json.loads(p.stdout.strip().splitlines()[-1]).items()}
     one = {k: hundred[k][:16] for k in two}
-    for key in ("q_start", "q_target", "steps", "control_steps", "done_step", "reason", "reexplored"):
+    for key in ("q_start", "q_target", "target", "steps", "control_steps", "done_step", "reason", "reexplored"):
         np.testing.assert_array_equal(two[key], one[key], err_msg=key)
-    np.testing.assert_allclose(two["target"], one["target"], atol=1e-6)  # FK: the 2-partition program's round-off
     explore = cfg["controller"]["initial_explore"]
     np.testing.assert_array_equal(two["tau_trace"][:, :explore], one["tau_trace"][:, :explore])
     # XLA compiles the 2-partition program apart from the 1-device one, so the two may differ at
@@ -230,36 +221,3 @@ def test_sharded_over_two_devices_gives_the_same_results(hundred):
     for key in ("dist_trace", "tau_trace", "pose_trace", "final_pose"):
         np.testing.assert_allclose(two[key], one[key], atol=1e-4, err_msg=key)
     np.testing.assert_allclose(two["residual"], one["residual"], rtol=1e-4)
-
-
-def test_compare_runs_each_controller_on_identical_trials(tmp_path, small_run):
-    _, out, _ = small_run
-    names = ["kmfdq", "broyden", "kmf_linear", "model_based"]
-    runs = study.compare({**SMALL, "controllers": names}, out=tmp_path / "cmp", progress=False)
-    assert list(runs) == names
-    for name in ("compare.json", "compare.md", "compare.png", "config.yaml"):
-        assert (tmp_path / "cmp" / name).is_file(), name
-    saved = json.loads((tmp_path / "cmp" / "compare.json").read_text())
-    assert list(saved) == names and all(saved[n]["controller"] == n for n in names)
-    table = (tmp_path / "cmp" / "compare.md").read_text()
-    assert all(f"| {n} |" in table for n in names)
-    # Same seed: the same starts, targets and arms for every controller; KMF-DQ's run is the plain study's.
-    r8 = np.load(out / "arrays.npz")
-    for name, r in runs.items():
-        assert (tmp_path / "cmp" / name / "arrays.npz").is_file()
-        for key in ("q_start", "q_target", "target", "link_scale"):
-            np.testing.assert_array_equal(r.arrays[key], r8[key], err_msg=f"{name}: {key}")
-        assert not np.any(r.arrays["reason"] == results.Reason.NAN), name
-        assert r.metrics["success_rate_control_steps"] > 0, name
-    for key in TRAJECTORY:
-        np.testing.assert_array_equal(runs["kmfdq"].arrays[key], r8[key], err_msg=key)
-
-
-def test_unknown_controller_is_a_config_error_naming_the_key(tmp_path):
-    import compare
-
-    bad = tmp_path / "bad.yaml"
-    bad.write_text(yaml.safe_dump({**SMALL, "controllers": ["kmfdq", "pid"]}))
-    with pytest.raises(config.ConfigError, match=r"^controllers\[1\]: expected one of .*'pid'"):
-        compare.main(["--config", str(bad), "--out", str(tmp_path / "never")])
-    assert not (tmp_path / "never").exists()

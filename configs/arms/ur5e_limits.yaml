@@ -1,0 +1,12 @@
+# The default controller on the ur5e preset with its joint limits on (kmfdq/robot.py): 100 trials, a budget of 150 primitives.
+# Starts and targets are drawn within the preset's joint ranges (enforced only with joint_limits: true);
+# k and the initial exploration follow the joint count n (k = n + 1, 2·(n + 1) exploratory primitives).
+seed: 0
+trials:
+  n: 100
+  budget: 150
+arm:
+  preset: ur5e
+  joint_limits: true          # the published joint ranges enforced by MuJoCo (soft limits)
+controller:
+  memory: 256                 # ≥ initial_explore + budget + reexplore_max
