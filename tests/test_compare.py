@@ -16,7 +16,9 @@ sys.path.insert(0, str(ROOT / "experiments"))
 
 
 def test_compare_runs_each_controller_on_identical_trials(tmp_path):
-    names = ["kmfdq", "broyden", "kmf_linear", "model_based"]
+    # The model-free three; model_based's own end-to-end study is in test_model_based (one compile
+    # fewer of the heaviest program, for the same assertions).
+    names = ["kmfdq", "broyden", "kmf_linear"]
     runs = study.compare({**SMALL, "controllers": names}, out=tmp_path / "cmp", progress=False)
     assert list(runs) == names
     for name in ("compare.json", "compare.md", "compare.png", "config.yaml"):

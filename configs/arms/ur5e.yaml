@@ -10,3 +10,5 @@ arm:
   joint_limits: false
 controller:
   memory: 256                 # ≥ initial_explore + budget + reexplore_max
+  explore_scale: 0.03         # an exploratory primitive then moves the end effector about as far as the
+                              # paper arm's do (DQdist ≈ 0.09); at 0.1 they moved 0.30 (README)
