@@ -16,7 +16,7 @@ from typing import Any
 
 import yaml
 
-from kmfdq.errors import ConfigError, check as _check
+from kmfdq.errors import ConfigError, check as _check, finite
 from kmfdq.robot import Arm
 
 
@@ -38,8 +38,7 @@ class Primitive:
                                     ("brake", True, "a brake time ≥ 0 s"),
                                     ("brake_damping", True, "a brake damping ≥ 0 N·m·s/rad")):
             v = getattr(self, name)
-            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-            _check(ok and (v > 0 or (zero_ok and v == 0)), name, f"{what}, got {v!r}")
+            _check(finite(v) and (v > 0 or (zero_ok and v == 0)), name, f"{what}, got {v!r}")
             object.__setattr__(self, name, float(v))
 
 

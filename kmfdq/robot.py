@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from kmfdq.errors import ConfigError, check
+from kmfdq.errors import ConfigError, check, finite as _finite
 
 __all__ = ["DH", "Arm", "PRESETS", "CONVENTIONS", "N_JOINTS_RANGE", "LINK_RADIUS", "geometry", "scaled", "link_fields"]
 
@@ -29,10 +29,6 @@ CONVENTIONS = ("standard", "modified")
 
 LINK_RADIUS = 0.025
 """Radius of every link's solid cylinder (m); it enters the links' inertia about their own axis."""
-
-
-def _finite(x) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
 @dataclasses.dataclass(frozen=True)
