@@ -13,9 +13,8 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import mujoco
+from kmfdq.sim import mjx, mujoco
 import numpy as np
-from mujoco import mjx
 
 from kmfdq import dq, quat
 from kmfdq.robot import LINK_RADIUS, Arm, geometry, link_fields

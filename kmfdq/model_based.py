@@ -23,7 +23,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from mujoco import mjx
+from kmfdq.sim import mjx
 
 from kmfdq import arm, dq, primitives
 from kmfdq.config import ControllerConfig, ModelBasedConfig, Primitive

@@ -14,7 +14,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
-from mujoco import mjx
+from kmfdq.sim import mjx
 
 from kmfdq.config import Primitive  # the one type of a primitive's timing: the config section ``primitive:``
 

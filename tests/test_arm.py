@@ -8,7 +8,7 @@ import pytest
 
 import jax
 import jax.numpy as jnp
-from mujoco import mjx
+from kmfdq.sim import mjx
 
 from kmfdq import arm, dq, quat, robot
 from kmfdq import primitives as P

@@ -34,11 +34,11 @@ def test_pose_only_controller_modules_import_no_simulator(module):
             names |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom):
             names |= {f"{node.module}.{a.name}" for a in node.names} | {node.module}
-    banned = ("mujoco", "kmfdq.arm", "kmfdq.primitives", "kmfdq.sweep", "kmfdq.polygon", "kmfdq.rollout",
+    banned = ("mujoco", "kmfdq.sim", "kmfdq.arm", "kmfdq.primitives", "kmfdq.sweep", "kmfdq.polygon", "kmfdq.rollout",
               "kmfdq.trials", "kmfdq.registry", "kmfdq.study", "kmfdq.model_based")
     assert not [n for n in names if n.startswith(banned) or n in {"kmfdq.arm", "kmfdq.primitives"}], names
     # And at run time: importing the controller loads no simulator.
-    code = (f"import sys, kmfdq.{module}; bad = [m for m in sys.modules if m.startswith(('mujoco', 'kmfdq.arm', "
+    code = (f"import sys, kmfdq.{module}; bad = [m for m in sys.modules if m.startswith(('mujoco', 'kmfdq.sim', 'kmfdq.arm', "
             "'kmfdq.primitives', 'kmfdq.rollout', 'kmfdq.model_based'))]; assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
 

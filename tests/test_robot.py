@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from mujoco import mjx
+from kmfdq.sim import mjx
 
 from kmfdq import arm, robot
 from kmfdq import primitives as P
