@@ -13,12 +13,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
 
-from kmfdq import host_devices
+from kmfdq import cli, host_devices
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -32,6 +31,7 @@ def main() -> None:
     ap.add_argument("--out", default=None, help="JSON file for the results")
     ap.add_argument("--host-devices", type=int, default=None)
     args = ap.parse_args()
+    args.out = cli.out_file(args.out)  # a bad --out stops before any work
 
     from kmfdq import compile_cache, config, sweep
 
@@ -62,11 +62,9 @@ def main() -> None:
         row["vs_paper3"] = row["ms_per_primitive"] / base if base else None
         print(f"{name:>8} {row['n_joints']:>2} {row['first_s']:>22.1f} {row['best_s']:>10.2f} {row['primitives']:>10d} "
               f"{row['ms_per_primitive']:>12.2f} {row['vs_paper3'] or float('nan'):>9.2f}")
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(dict(trials=args.trials, budget=args.budget, rows=rows), indent=2))
+    cli.write_json(args.out, dict(trials=args.trials, budget=args.budget, rows=rows))
 
 
 if __name__ == "__main__":
     host_devices.apply(sys.argv)
-    main()
+    cli.guarded(main)

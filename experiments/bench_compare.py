@@ -18,6 +18,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from kmfdq import cli
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -34,6 +36,7 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=2)
     ap.add_argument("--out", default=None, help="JSON file for the results")
     args = ap.parse_args()
+    args.out = cli.out_file(args.out)  # a bad --out stops before any work
     with tempfile.TemporaryDirectory() as tmp:
         runs = {"study": [], "compare": []}
         for rep in range(args.reps + 1):  # rep 0 warms the cache
@@ -46,10 +49,8 @@ def main() -> None:
     res = dict(study_s=min(runs["study"]), compare_s=min(runs["compare"]), controllers=controllers,
                runs=runs, ratio_compare_over_study=min(runs["compare"]) / min(runs["study"]))
     print(json.dumps(res, indent=2))
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(res, indent=2) + "\n")
+    cli.write_json(args.out, res)
 
 
 if __name__ == "__main__":
-    main()
+    cli.guarded(main)

@@ -15,11 +15,9 @@ float64 column is the like-for-like comparison.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -29,7 +27,7 @@ import jax.numpy as jnp  # noqa: E402
 import pytransform3d.batch_rotations as pbr  # noqa: E402
 import pytransform3d.trajectories as ptr  # noqa: E402
 
-from kmfdq import dq  # noqa: E402
+from kmfdq import cli, dq  # noqa: E402
 
 
 def random_poses(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -65,6 +63,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--pt-reps", type=int, default=3, help="timed repetitions for pytransform3d")
     ap.add_argument("--out", type=str, default=None, help="write the results as JSON here")
     args = ap.parse_args(argv)
+    args.out = cli.out_file(args.out)  # a bad --out stops before any work
 
     n = args.n
     rng = np.random.default_rng(0)
@@ -110,12 +109,9 @@ def main(argv=None) -> dict:
     for name, r in results["ops"].items():
         print(f"{name:8s} {r['ours_float32_Mops']:13.2f} {r['ours_float64_Mops']:13.2f} {r['pytransform3d_float64_Mops']:13.2f} "
               f"{r['ratio_float32']:8.1f}x {r['ratio_float64']:8.1f}x {r['max_abs_diff_float64']:11.1e}")
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(results, indent=2))
-        print(f"wrote {args.out}")
+    cli.write_json(args.out, results)
     return results
 
 
 if __name__ == "__main__":
-    main()
+    cli.guarded(main)

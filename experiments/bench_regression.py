@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from kmfdq import cli
+
 # ---------------------------------------------------------------------------------------------
 # A float64 numpy reference, written independently of kmfdq (same conventions: quaternions
 # [w, x, y, z], DQ [real, dual], pose r + ε/2·t·r, lc = ∏ r_i^{w_i} (w ≥ 0 hemisphere) with
@@ -378,6 +380,7 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--out", type=str, default=None)
     args = ap.parse_args(argv)
+    args.out = cli.out_file(args.out)  # a bad --out stops before any work
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     import jax
@@ -444,10 +447,9 @@ def main(argv=None):
     print(f"initial residual, (omega/2, t/2) guess: median {report['initial_guess']['tangent_omega_t']['median']:.3g}; "
           f"screw-log guess: median {report['initial_guess']['screw_log']['median']:.3g} "
           f"(tangent better in {report['initial_guess']['tangent_better_fraction']:.0%})")
-    if args.out:
-        Path(args.out).write_text(json.dumps(report, indent=1))
+    cli.write_json(args.out, report)
     return report
 
 
 if __name__ == "__main__":
-    main()
+    cli.guarded(main)

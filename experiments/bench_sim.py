@@ -23,7 +23,6 @@ arm only (``--preset paper3``, the default).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import platform
@@ -31,7 +30,7 @@ import sys
 import time
 
 
-from kmfdq import host_devices  # noqa: E402
+from kmfdq import cli, host_devices  # noqa: E402
 
 host_devices.apply(sys.argv, default=1)  # before jax starts: XLA fixes the CPU device count then
 
@@ -40,7 +39,7 @@ import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: E402
-from mujoco import mjx  # noqa: E402
+from kmfdq.sim import mjx  # noqa: E402
 from mujoco import rollout as mj_rollout  # noqa: E402
 
 from kmfdq import arm, robot  # noqa: E402
@@ -288,6 +287,7 @@ def main():
                         help="also time MJX with the batch sharded over this many XLA CPU devices")
     parser.add_argument("--preset", default="paper3", choices=sorted(robot.PRESETS), help="the arm to step")
     args = parser.parse_args()
+    args.out = cli.out_file(args.out)  # a bad --out stops before any work
 
     params, prim = robot.Arm(preset=args.preset), P.Primitive()
     batches = (1, 100) if args.quick else (1, 100, 1000)
@@ -325,11 +325,8 @@ def main():
         residual_speed=residual,
         timestep_study=studies,
     )
-    if args.out:
-        with open(args.out, "w") as f:
-            json.dump(results, f, indent=2)
-        print(f"wrote {args.out}")
+    cli.write_json(args.out, results)
 
 
 if __name__ == "__main__":
-    main()
+    cli.guarded(main)

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import sys
 
-from kmfdq import host_devices  # noqa: E402
+from kmfdq import cli, host_devices  # noqa: E402
 
 host_devices.apply(sys.argv)  # before jax starts: XLA fixes the CPU device count then
 
@@ -143,6 +143,7 @@ def main() -> None:
     ap.add_argument("--host-devices", type=int, default=None, help="XLA CPU devices (default: one per core)")
     ap.add_argument("--skip-compile", action="store_true", help="skip the cold/warm compile subprocesses")
     args = ap.parse_args()
+    args.out = cli.out_file(args.out)  # a bad --out stops before any work
 
     cfg = config.load(args.config)
     compile_cache.enable()
@@ -198,10 +199,8 @@ def main() -> None:
                           max_rss_gib=max_rss_gib(), success_rate=results.metrics(big.trials.budget, rb)["success_rate"])
 
     print(json.dumps(res, indent=2))
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(res, indent=2) + "\n")
+    cli.write_json(args.out, res)
 
 
 if __name__ == "__main__":
-    main()
+    cli.guarded(main)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 
+from kmfdq import cli
 from kmfdq.config import CONTROLLERS
 
 
@@ -25,8 +26,8 @@ def main(argv: list[str] | None = None) -> dict:
     compile_cache.enable()
     r = polygon.run(cfg, args.controller)
     m = polygon.metrics(r)
-    rundir.save(out, cfg, m, polygon.arrays(r))
     plots.polygon_figures(r, out)
+    rundir.save(out, cfg, m, polygon.arrays(r))
     print(f"{'target':>6} {'reached':>7} {'steps':>5} {'control':>7} {'pos err mm':>10} {'ori err deg':>11}")
     for t in m["targets"]:
         print(f"{t['target']:>6} {str(t['reached']):>7} {t['steps']:>5} {t['control_steps']:>7} "
@@ -36,4 +37,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    cli.guarded(main)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from kmfdq import host_devices
+from kmfdq import cli, host_devices
 from kmfdq.config import CONTROLLERS
 
 
@@ -39,4 +39,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 if __name__ == "__main__":
     host_devices.apply(sys.argv)
-    main()
+    cli.guarded(main)

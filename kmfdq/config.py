@@ -353,9 +353,22 @@ def from_dict(cls: type, data: dict) -> Any:
 
 
 def load(path: str | Path, cls: type = SweepConfig) -> Any:
-    """Read and validate a YAML config file."""
-    with open(path) as f:
-        data = yaml.safe_load(f)
+    """Read and validate a YAML config file; a file that cannot be read or parsed is a ConfigError naming it."""
+    try:
+        with open(path) as f:
+            data = yaml.safe_load(f)
+    except FileNotFoundError:
+        raise ConfigError(f"config file {path}: no such file") from None
+    except IsADirectoryError:
+        raise ConfigError(f"config file {path}: is a directory, expected a YAML file") from None
+    except OSError as e:
+        raise ConfigError(f"config file {path}: cannot be read ({e.strerror or e})") from None
+    except yaml.YAMLError as e:
+        where = getattr(e, "problem_mark", None)
+        at = f" at line {where.line + 1}, column {where.column + 1}" if where is not None else ""
+        raise ConfigError(f"config file {path}: not valid YAML{at} ({getattr(e, 'problem', None) or e})") from None
+    if data is not None and not isinstance(data, dict):
+        raise ConfigError(f"config file {path}: expected a mapping of sections at the top, got {type(data).__name__}")
     return from_dict(cls, {} if data is None else data)
 
 

@@ -1,12 +1,24 @@
-"""The one error a config raises, shared by the config sections of every module."""
+"""The errors a user's input raises: a bad config, config file or run directory.
+
+Each is a ``UsageError``, which the CLIs report as one line naming the problem, with exit status 2
+(``kmfdq.cli``); library callers catch the specific type.
+"""
 
 from __future__ import annotations
 
 import math
 
 
-class ConfigError(ValueError):
-    """A config value is unknown, mistyped or impossible; the message names the key."""
+class UsageError(Exception):
+    """Bad input from the user (a config, a file, a path), not a bug: the message says what and where."""
+
+
+class ConfigError(UsageError, ValueError):
+    """A config value is unknown, mistyped or impossible, or the config file cannot be read; the message names the key or file."""
+
+
+class RunDirError(UsageError, OSError):
+    """A run directory cannot be used: it exists and is not empty, it is a file, or it cannot be written."""
 
 
 def finite(x) -> bool:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import io
 import json
+import os
 import shutil
 import time
 from pathlib import Path
@@ -11,6 +13,7 @@ import numpy as np
 import yaml
 
 from kmfdq.config import to_dict
+from kmfdq.errors import RunDirError
 
 
 def default(name: str) -> Path:
@@ -19,14 +22,37 @@ def default(name: str) -> Path:
 
 
 def create(out: str | Path | None, name: str, overwrite: bool = False) -> Path:
-    """The run directory ``out`` (or ``default(name)``), refusing to reuse a non-empty one."""
+    """The run directory ``out`` (or ``default(name)``), made and checked writable before any work.
+
+    Refuses (``RunDirError``) a non-empty directory unless ``overwrite``, a path that is a file, and a
+    directory that cannot be made or written (a read-only path, a parent that is a file).
+    """
     path = Path(out) if out else default(name)
-    if path.exists() and any(path.iterdir()):
+    if path.exists() and not path.is_dir():
+        raise RunDirError(f"run directory {path}: is a file, expected a directory (or a path that does not exist)")
+    if path.is_dir() and any(path.iterdir()):
         if not overwrite:
-            raise FileExistsError(f"run directory {path} exists and is not empty; pass --overwrite to replace it")
+            raise RunDirError(f"run directory {path} exists and is not empty; pass --overwrite to replace it")
         shutil.rmtree(path)
-    path.mkdir(parents=True, exist_ok=True)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise RunDirError(f"run directory {path}: cannot be written ({e.strerror or e})") from None
     return path
+
+
+def write_atomic(path: Path, data: bytes | str) -> None:
+    """Writes ``path`` via a temporary name and a rename, so a crash or a full disk never leaves half a file under the real name."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        tmp.write_bytes(data.encode() if isinstance(data, str) else data)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def config_yaml(cfg) -> str:
@@ -35,7 +61,9 @@ def config_yaml(cfg) -> str:
 
 
 def save(path: Path, cfg, metrics: dict, arrays: dict) -> None:
-    """Writes config.yaml, metrics.json and arrays.npz into the run directory."""
-    (path / "config.yaml").write_text(config_yaml(cfg))
-    (path / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    np.savez_compressed(path / "arrays.npz", **{k: np.asarray(v) for k, v in arrays.items()})
+    """Writes config.yaml, arrays.npz and, last, metrics.json: a run directory with metrics.json is complete."""
+    write_atomic(path / "config.yaml", config_yaml(cfg))
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **{k: np.asarray(v) for k, v in arrays.items()})
+    write_atomic(path / "arrays.npz", buf.getvalue())
+    write_atomic(path / "metrics.json", json.dumps(metrics, indent=2) + "\n")

@@ -65,8 +65,8 @@ def run(cfg_or_path: Any, controller: str | Controller | None = None, out: str |
     if path is not None:
         from kmfdq import plots  # matplotlib only when figures are written
 
-        rundir.save(path, cfg, m, arrays)
         plots.success_curve(cfg, arrays, path / "success.png")
+        rundir.save(path, cfg, m, arrays)
     return Result(cfg, m, arrays, path)
 
 
@@ -90,8 +90,8 @@ def compare(cfg_or_path: Any, out: str | Path | None = None, progress: bool = Tr
         from kmfdq import plots
 
         metrics = {k: r.metrics for k, r in runs.items()}
-        (path / "config.yaml").write_text(rundir.config_yaml(cfg))
-        (path / "compare.json").write_text(json.dumps(metrics, indent=2) + "\n")
-        (path / "compare.md").write_text(report.compare_table(metrics) + "\n")
         plots.compare_curves(study.trials.budget, {k: r.arrays for k, r in runs.items()}, path / "compare.png")
+        rundir.write_atomic(path / "config.yaml", rundir.config_yaml(cfg))
+        rundir.write_atomic(path / "compare.md", report.compare_table(metrics) + "\n")
+        rundir.write_atomic(path / "compare.json", json.dumps(metrics, indent=2) + "\n")  # last: the comparison is complete
     return runs

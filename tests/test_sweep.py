@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from kmfdq import config, dq, results, study, sweep, trials
+from kmfdq import config, dq, errors, results, study, sweep, trials
 from kmfdq.controller import Controller, Decision, kmfdq
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -65,7 +65,7 @@ def test_same_config_same_metrics(small_run):
 def test_existing_run_directory_is_not_overwritten(small_run):
     cfg_path, out, _ = small_run
     before = (out / "metrics.json").read_text()
-    with pytest.raises(FileExistsError, match="--overwrite"):
+    with pytest.raises(errors.RunDirError, match="--overwrite"):
         robustness.main(["--config", str(cfg_path), "--out", str(out)])
     assert (out / "metrics.json").read_text() == before
 
