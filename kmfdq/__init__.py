@@ -2,12 +2,18 @@
 
 ``kmfdq.run(config)`` runs a study (see :mod:`kmfdq.study`); ``kmfdq.dq`` and ``kmfdq.quat`` are
 the jittable DQ ops. Submodules load on first use, so ``import kmfdq`` starts no JAX backend and
-``kmfdq.host_devices`` can still set XLA's flags before it starts.
+``kmfdq.host_devices`` can still set XLA's flags before it starts; ``import kmfdq`` sets the CPU
+code-generation flag (``host_devices.cpu_codegen``), which takes effect if JAX's backend has not
+started yet: import kmfdq before running JAX code.
 """
 
 from __future__ import annotations
 
 import importlib
+
+from kmfdq import host_devices as _host_devices
+
+_host_devices.cpu_codegen()
 
 __all__ = ["dq", "quat", "run", "compare", "Result"]
 __version__ = "0.1.0"

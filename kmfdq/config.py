@@ -367,8 +367,6 @@ def load(path: str | Path, cls: type = SweepConfig) -> Any:
         where = getattr(e, "problem_mark", None)
         at = f" at line {where.line + 1}, column {where.column + 1}" if where is not None else ""
         raise ConfigError(f"config file {path}: not valid YAML{at} ({getattr(e, 'problem', None) or e})") from None
-    if data is not None and not isinstance(data, dict):
-        raise ConfigError(f"config file {path}: expected a mapping of sections at the top, got {type(data).__name__}")
     return from_dict(cls, {} if data is None else data)
 
 

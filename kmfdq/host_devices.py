@@ -1,4 +1,12 @@
-"""``--host-devices N``: split a CPU host into N XLA devices, one per core by default.
+"""XLA's CPU flags, which must be set before JAX starts: code generation, and ``--host-devices N``.
+
+``cpu_codegen`` (applied by ``import kmfdq``): XLA's newer CPU fusion emitters turned off. With them,
+one MJX primitive of a 6- or 7-joint arm ran 25 to 500 times slower than without, the paper arm's
+not at all (``experiments/bench_sim.py --preset`` measures it); the Panda's studies looked as if they
+never finished compiling, but were stepping at seconds per primitive. Setting the flag yourself
+(``--xla_cpu_use_fusion_emitters=true`` in XLA_FLAGS) wins.
+
+``--host-devices N``: split a CPU host into N XLA devices, one per core by default.
 
 XLA fixes the CPU device count when JAX starts, so ``apply`` runs before ``import jax`` (this
 module imports nothing of JAX). The trial axis of a sweep is split over every device, so N devices
@@ -12,6 +20,14 @@ from __future__ import annotations
 import os
 
 FLAG = "--xla_force_host_platform_device_count"
+CODEGEN_FLAG = "--xla_cpu_use_fusion_emitters"
+
+
+def cpu_codegen() -> None:
+    """Adds ``--xla_cpu_use_fusion_emitters=false`` to XLA_FLAGS unless it is there already (see above)."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if CODEGEN_FLAG not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {CODEGEN_FLAG}=false".strip()
 
 
 def requested(argv: list[str], default: int) -> int:

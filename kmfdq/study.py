@@ -14,11 +14,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import time
 from pathlib import Path
 from typing import Any
 
-from kmfdq import config, registry, report, results, rundir, sweep
+from kmfdq import config, provenance, registry, report, results, rundir, sweep
 from kmfdq.config import CompareConfig, SweepConfig
 from kmfdq.controller import Controller
 
@@ -58,10 +57,12 @@ def run(cfg_or_path: Any, controller: str | Controller | None = None, out: str |
         ctrl = registry.build(name, cfg)
     else:
         name, ctrl = "custom", controller
-    t0 = time.perf_counter()
-    arrays = sweep.run(cfg, progress=report.print_progress if progress else None, controller=ctrl)
+    age = provenance.process_age_s()
+    with provenance.timing() as timed:
+        arrays = sweep.run(cfg, progress=report.print_progress if progress else None, controller=ctrl)
     m = {"controller": name, **results.metrics(cfg.trials.budget, arrays),
-         "wall_s": time.perf_counter() - t0, "devices": sweep.device_count()}
+         "wall_s": timed["wall_s"], "devices": sweep.device_count(),
+         "provenance": provenance.collect(rundir.config_yaml(cfg), timed, age)}
     if path is not None:
         from kmfdq import plots  # matplotlib only when figures are written
 

@@ -43,7 +43,7 @@ def test_config_file_problems_are_one_line(main, tmp_path, capsys):
     assert "not valid YAML at line" in fails(main, ["--config", str(broken)], capsys)
     scalar = tmp_path / "scalar.yaml"
     scalar.write_text("3\n")
-    assert "expected a mapping" in fails(main, ["--config", str(scalar)], capsys)
+    assert "a mapping at the top level" in fails(main, ["--config", str(scalar)], capsys)
     unknown = tmp_path / "unknown.yaml"
     unknown.write_text(yaml.safe_dump({"controler": {"k": 3}}))
     assert "controler" in fails(main, ["--config", str(unknown)], capsys)

@@ -109,10 +109,11 @@ def _one_primitive(a: robot.Arm, seed: int):
     return q0, tau
 
 
+# Limits and friction on one arm (each adds its own constraint rows; the Panda's limits would repeat
+# the same code path at twice the compile time).
 LIMITED = {
     "ur5e_limits_friction": dataclasses.replace(ARMS["ur5e"], joint_limits=True, friction=1.0,
                                                 joint_range_deg=((-30.0, 30.0),) * 6),
-    "panda_limits": dataclasses.replace(ARMS["panda"], joint_limits=True),
 }
 
 
@@ -152,8 +153,10 @@ def test_friction_holds_a_torque_below_it():
 
 
 def test_batch_of_differing_arms_matches_each_native_model(execute, record_metric):
-    """Four UR5e variations (per-row length factors and masses) in one vmapped program."""
-    a = ARMS["ur5e"]
+    """Four variations (per-row length factors and masses) of a modified-DH arm with offsets and a
+    tool, in one vmapped program: every field a row or mass changes (a 4-joint arm compiles in a
+    fraction of a UR5e's time and exercises the same formulas)."""
+    a = ARMS["offsets_modified"]
     rng = np.random.default_rng(3)
     scale = rng.uniform(0.7, 1.3, (4, a.n))
     masses = np.asarray(a.link_masses) * rng.uniform(0.6, 1.4, (4, a.n))
@@ -169,6 +172,6 @@ def test_batch_of_differing_arms_matches_each_native_model(execute, record_metri
         for name in arm.INSTANCE_FIELDS:
             np.testing.assert_allclose(np.asarray(getattr(bm, name)[i]), getattr(m, name), rtol=1e-5, atol=1e-6)
         pos = np.abs(np.asarray(data.site_xpos[i, 0]) - d.site_xpos[0]).max()
-        record_metric("UR5e batch of 4 differing arms vs own native ee position (m)", pos, 1e-4)
+        record_metric("batch of 4 differing arms vs own native ee position (m)", pos, 1e-4)
         assert pos < 1e-4, (i, pos)
         np.testing.assert_allclose(np.asarray(data.qpos[i]), d.qpos, atol=1e-3)

@@ -58,6 +58,13 @@ def test_same_config_same_metrics(small_run):
     cfg_path, out, m = small_run
     m2 = robustness.main(["--config", str(cfg_path), "--out", str(out.parent / "again")])
     m.pop("wall_s"), m2.pop("wall_s")
+    p, p2 = m.pop("provenance"), m2.pop("provenance")
+    assert p["config_sha256"] == p2["config_sha256"] and p["versions"]["jax"] == jax.__version__
+    assert p["device_count"] == m["devices"]
+    assert p["git"] is None or len(p["git"]["commit"]) == 40
+    t = p2["time"]
+    assert t["compile_s"] == pytest.approx(t["trace_s"] + t["lower_s"] + t["xla_s"])
+    assert t["run_s"] == pytest.approx(t["wall_s"] - t["compile_s"]) and t["run_s"] > 0
     assert m["summary"].keys() == {"residual", "reexplored"}
     assert m == m2
 
