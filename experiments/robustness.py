@@ -4,7 +4,8 @@
 
 The trials are split over every device; on a CPU host, one XLA device per core by default
 (``--host-devices N`` to choose; see ``kmfdq/host_devices.py``). ``--controller NAME`` runs a
-baseline instead of KMF-DQ on the same trials.
+baseline instead of KMF-DQ on the same trials. A run checkpoints into its run directory; after a
+kill or Ctrl-C, the same command with ``--resume`` continues it.
 """
 
 from __future__ import annotations
@@ -21,16 +22,23 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--config", default="configs/robustness.yaml", help="YAML sweep config")
     ap.add_argument("--out", default=None, help="run directory (default: runs/robustness-<timestamp>)")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing run directory")
+    ap.add_argument("--resume", action="store_true", help="continue the checkpoint of an interrupted run in --out")
     ap.add_argument("--controller", default="kmfdq", choices=CONTROLLERS, help="controller to run (default kmfdq)")
     ap.add_argument("--host-devices", type=int, default=None,
                     help="XLA CPU devices to split the trials over (default: one per core; read at start-up)")
     args = ap.parse_args(argv)
 
-    from kmfdq import compile_cache, report, rundir, study
+    from kmfdq import compile_cache, report, rundir, study, sweep
 
     cfg = study.load(args.config)  # validated before any JAX work
     compile_cache.enable()
-    r = study.run(cfg, args.controller, out=args.out or rundir.default("robustness"), overwrite=args.overwrite)
+    out = args.out or rundir.default("robustness")
+    try:
+        r = study.run(cfg, args.controller, out=out, overwrite=args.overwrite, resume=args.resume)
+    except sweep.Interrupted as e:
+        print(f"stopped at primitive {e.t}; to continue: python {' '.join(sys.argv[:1])} --config {args.config} "
+              f"--controller {args.controller} --out {out} --resume", file=sys.stderr)
+        raise SystemExit(130) from None
     print(report.table(r.metrics))
     print(f"wall time {r.metrics['wall_s']:.1f} s (compile included) on {r.metrics['devices']} device(s); "
           f"run directory: {r.path}")

@@ -190,10 +190,12 @@ class RunConfig:
 
     chunk: int = 10
     lanes: int = 16
+    checkpoint_s: float = 30.0  # a run directory's checkpoint at most this often (0: every chunk); no effect on results
 
     def validate(self, key: str) -> None:
         _check(self.chunk >= 1, f"{key}.chunk", "a chunk of ≥ 1 steps")
         _check(self.lanes >= 1, f"{key}.lanes", "≥ 1 trials per lane batch")
+        _check(self.checkpoint_s >= 0, f"{key}.checkpoint_s", "seconds ≥ 0 between checkpoints")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -44,6 +44,20 @@ def create(out: str | Path | None, name: str, overwrite: bool = False) -> Path:
     return path
 
 
+def claim(out: str | Path | None, name: str, overwrite: bool = False, resume: bool = False) -> Path:
+    """``create``, or with ``resume`` the existing run directory ``out`` holding an unfinished run's checkpoint."""
+    if not resume:
+        return create(out, name, overwrite)
+    if not out:
+        raise RunDirError("--resume needs the run directory to resume (--out)")
+    path = Path(out)
+    if (path / "metrics.json").exists():
+        raise RunDirError(f"run directory {path} holds a complete run (metrics.json): nothing to resume")
+    if not (path / "checkpoint.npz").is_file():
+        raise RunDirError(f"run directory {path}: no checkpoint.npz to resume from")
+    return path
+
+
 def write_atomic(path: Path, data: bytes | str) -> None:
     """Writes ``path`` via a temporary name and a rename, so a crash or a full disk never leaves half a file under the real name."""
     tmp = path.with_name(f".{path.name}.tmp")

@@ -12,12 +12,15 @@ are thin wrappers over these two functions.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
+import signal
+import threading
 from pathlib import Path
 from typing import Any
 
-from kmfdq import config, provenance, registry, report, results, rundir, sweep
+from kmfdq import checkpoint, config, provenance, registry, report, results, rundir, sweep
 from kmfdq.config import CompareConfig, SweepConfig
 from kmfdq.controller import Controller
 
@@ -44,31 +47,60 @@ def load(cfg_or_path: Any, cls: type = SweepConfig):
 
 
 def run(cfg_or_path: Any, controller: str | Controller | None = None, out: str | Path | None = None,
-        progress: bool = True, overwrite: bool = False) -> Result:
+        progress: bool = True, overwrite: bool = False, resume: bool = False) -> Result:
     """Runs one study; writes a run directory (config, metrics, arrays, success figure) when ``out`` is given.
 
     The config is validated and the run directory claimed before any JAX work, so a bad config or an
-    existing run directory (without ``overwrite``) stops at once.
+    existing run directory (without ``overwrite``) stops at once. With ``out``, the state between
+    chunks is checkpointed there every ``run.checkpoint_s`` seconds and on SIGINT (which then raises
+    :class:`~kmfdq.sweep.Interrupted`); ``resume=True`` continues a run directory's checkpoint and
+    ends with the arrays an uninterrupted run would have. The checkpoint is removed once the run is complete.
     """
     cfg = load(cfg_or_path)
-    path = rundir.create(out, "robustness", overwrite) if out is not None else None
+    path = rundir.claim(out, "robustness", overwrite, resume) if out is not None else None
     if controller is None or isinstance(controller, str):
         name = controller or "kmfdq"
         ctrl = registry.build(name, cfg)
     else:
         name, ctrl = "custom", controller
+    saver = None
+    if path is not None:
+        saver = sweep.Saver(path / checkpoint.NAME, checkpoint.meta(cfg, name, sweep.device_count()),
+                            cfg.run.checkpoint_s, resume)
     age = provenance.process_age_s()
-    with provenance.timing() as timed:
-        arrays = sweep.run(cfg, progress=report.print_progress if progress else None, controller=ctrl)
+    with provenance.timing() as timed, _stop_on_sigint(saver):
+        arrays = sweep.run(cfg, progress=report.print_progress if progress else None, controller=ctrl, saver=saver)
     m = {"controller": name, **results.metrics(cfg.trials.budget, arrays),
          "wall_s": timed["wall_s"], "devices": sweep.device_count(),
          "provenance": provenance.collect(rundir.config_yaml(cfg), timed, age)}
+    if resume:
+        m["provenance"]["resumed_at_primitive"] = saver.resumed["meta"]["t"]
     if path is not None:
         from kmfdq import plots  # matplotlib only when figures are written
 
         plots.success_curve(cfg, arrays, path / "success.png")
         rundir.save(path, cfg, m, arrays)
+        (path / checkpoint.NAME).unlink(missing_ok=True)
     return Result(cfg, m, arrays, path)
+
+
+@contextlib.contextmanager
+def _stop_on_sigint(saver):
+    """While a checkpointed study runs, the first Ctrl-C asks it to checkpoint and stop at the next chunk; a second one stops at once."""
+    if saver is None or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def ask(signum, frame):
+        saver.stop = True
+        signal.signal(signal.SIGINT, previous)
+        print("\ninterrupted: checkpointing at the end of this chunk (Ctrl-C again to stop at once)", flush=True)
+
+    previous = signal.signal(signal.SIGINT, ask)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def compare(cfg_or_path: Any, out: str | Path | None = None, progress: bool = True,

@@ -13,6 +13,7 @@ device; each device packs and steps its own block of trials, with no communicati
 from __future__ import annotations
 
 import math
+import time
 from typing import Callable
 
 import jax
@@ -31,7 +32,7 @@ def horizon(cfg: SweepConfig, controller: Controller) -> int:
 
 
 def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None = None,
-        controller: Controller | None = None, first: int = 0) -> dict:
+        controller: Controller | None = None, first: int = 0, saver: "Saver | None" = None) -> dict:
     """Runs trials ``first … first + cfg.trials.n − 1`` as one batched rollout; per-trial numpy arrays.
 
     ``controller`` is any :class:`~kmfdq.controller.Controller` (default: KMF-DQ with
@@ -41,7 +42,8 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
     is bit-for-bit the same in every study with the same config, ``lanes`` and device count,
     whatever its trial count or the lanes the trial ran in (another device count compiles a
     partitioned program: equal up to float32 round-off). ``progress(step, horizon, finished, n)``
-    is called between chunks.
+    is called between chunks. With a ``saver`` the state between chunks goes to disk now and then
+    (:class:`Saver`), and a run resumed from it continues where it stopped.
     """
     ctrl = controller or registry.build("kmfdq", cfg)
     n, budget, h, chunk = cfg.trials.n, cfg.trials.budget, horizon(cfg, ctrl), cfg.run.chunk
@@ -58,12 +60,18 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
     real = np.arange(block * ndev) < n  # the rest pads the last block and never runs
     host = Traces(n, h, block, carry)
     ran = []  # primitives each batch's loop ran, per device (kept on device: no sync per batch)
-    for t in range(0, h, chunk):
+    t0, lane_steps0 = 0, 0
+    if saver is not None and saver.resumed is not None:
+        t0, carry, lane_steps0 = saver.resume(carry, host)
+    lane_steps = lambda: lane_steps0 + width * int(sum(np.sum(r) for r in ran))
+    for t in range(t0, h, chunk):
         fin = np.asarray(rollout.finished(carry.stats, budget)) | ~real
         if progress:
             progress(t, h, int(fin[:n].sum()), n)
         if fin.all():
             break
+        if saver is not None and t > t0:
+            saver.maybe_save(t, carry, host, lane_steps)
         for idx in lane_batches(~fin.reshape(ndev, block), width):
             lane_idx = rollout.shard(jnp.asarray(idx.reshape(-1)), ro.mesh)
             lane_carry, trace, steps = ro.run_chunk(*ro.take((arms, targets, carry), lane_idx), budget)
@@ -77,8 +85,7 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
     pose, target = first_n(carry.pose), first_n(targets)
     final_dist = np.asarray(dq.dist(pose, target))
     return results.collect(first_n(draws._replace(key=None)), target, first_n(carry.stats), pose, final_dist,
-                           host.fill(final_dist), first_n(ro.summary(carry.cstate)),
-                           width * int(sum(np.sum(r) for r in ran)))
+                           host.fill(final_dist), first_n(ro.summary(carry.cstate)), lane_steps())
 
 
 def lane_batches(running: np.ndarray, width: int) -> list[np.ndarray]:
@@ -115,8 +122,8 @@ class Traces:
     def add(self, t: int, idx: np.ndarray, trace: TraceRow) -> None:
         self.pending.append((t, idx, trace))  # kept on device until fill(): no sync per chunk
 
-    def fill(self, final_dist: np.ndarray) -> TraceRow:
-        """The traces (n, horizon, ...) with every pending chunk written and the frozen rows after each trial's end."""
+    def flush(self) -> None:
+        """Writes every pending chunk into the host arrays (a sync with the devices)."""
         n, h = self.x.dist.shape
         for t, idx, trace in self.pending:
             trial = (np.arange(idx.shape[0])[:, None] * self.block + idx).reshape(-1)
@@ -126,10 +133,71 @@ class Traces:
                 x[trial[lane], t:t + rows] = np.swapaxes(np.asarray(tr)[:rows, lane], 0, 1)
             self.until[trial[lane]] = t + rows
         self.pending = []
+
+    def state(self) -> dict[str, np.ndarray]:
+        """The filled rows so far, as arrays (for a checkpoint)."""
+        self.flush()
+        return {**self.x._asdict(), "until": self.until}
+
+    def set_state(self, arrays: dict[str, np.ndarray]) -> None:
+        """Takes back what ``state`` gave (a resumed run)."""
+        self.x = TraceRow(*(np.array(arrays[k]) for k in TraceRow._fields))
+        self.until = np.array(arrays["until"])
+        self.pending = []
+
+    def fill(self, final_dist: np.ndarray) -> TraceRow:
+        """The traces (n, horizon, ...) with every pending chunk written and the frozen rows after each trial's end."""
+        self.flush()
         x = self.x
         for i, u in enumerate(self.until):
             x.dist[i, u:], x.tau[i, u:], x.pose[i, u:], x.qpos[i, u:] = final_dist[i], 0, x.pose[i, u - 1], x.qpos[i, u - 1]
         return x
+
+
+class Saver:
+    """Writes the sweep's state to a run directory's checkpoint between chunks, at most every ``every_s``
+    seconds and once more when asked to stop (SIGINT: ``interrupt``), and resumes from one.
+
+    ``meta`` (config text, controller, devices, lanes) is stored with the state; a resumed run must
+    present the same (``checkpoint.check_matches``).
+    """
+
+    def __init__(self, path, meta: dict, every_s: float, resume: bool = False):
+        from kmfdq import checkpoint
+
+        self.path, self.meta, self.every_s = path, meta, every_s
+        self.last = time.monotonic()
+        self.stop = False  # set by a signal handler: save at the next chunk boundary, then raise
+        self.saved_t = None
+        self.resumed = None
+        if resume:
+            self.resumed = checkpoint.load(path)
+            checkpoint.check_matches(self.resumed["meta"], meta)
+
+    def resume(self, carry, host: "Traces"):
+        from kmfdq import checkpoint
+
+        r = self.resumed
+        host.set_state(r["traces"])
+        self.saved_t = r["meta"]["t"]
+        return r["meta"]["t"], checkpoint.restore(carry, r["carry"]), r["meta"]["lane_steps"]
+
+    def maybe_save(self, t: int, carry, host: "Traces", lane_steps: Callable[[], int]) -> None:
+        from kmfdq import checkpoint
+
+        if self.stop or time.monotonic() - self.last >= self.every_s:
+            checkpoint.save(self.path, t, carry, host.state(), lane_steps(), {"run": self.meta})
+            self.last, self.saved_t = time.monotonic(), t
+        if self.stop:
+            raise Interrupted(self.path, t)
+
+
+class Interrupted(KeyboardInterrupt):
+    """A run stopped on request after writing its checkpoint at primitive ``t``."""
+
+    def __init__(self, path, t: int):
+        super().__init__(f"stopped at primitive {t}; checkpoint {path}")
+        self.path, self.t = path, t
 
 
 def device_count() -> int:
