@@ -1,6 +1,7 @@
 # The default controller on the panda preset (kmfdq/robot.py): 100 trials, a budget of 150 primitives.
 # Starts and targets are drawn within the preset's joint ranges (enforced only with joint_limits: true);
-# k and the initial exploration follow the joint count n (k = n + 1, 2·(n + 1) exploratory primitives).
+# k and the initial exploration follow the joint count n (k = n + 1, 2·(n + 1) exploratory primitives)
+# unless set below.
 seed: 0
 trials:
   n: 100
@@ -10,3 +11,5 @@ arm:
   joint_limits: false
 controller:
   memory: 256                 # ≥ initial_explore + budget + reexplore_max
+  explore_scale: 0.05         # exploratory moves of DQdist ≈ 0.09, as the paper arm's; 0.19 at 0.1 (README)
+  k: 14                       # 2n neighbours: an averaged fit; with k = n + 1 = 8, 58 % against 60 % (README)
