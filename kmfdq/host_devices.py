@@ -1,9 +1,8 @@
 """XLA's CPU flags, which must be set before JAX starts: code generation, and ``--host-devices N``.
 
 ``cpu_codegen`` (applied by ``import kmfdq``): XLA's newer CPU fusion emitters turned off. With them,
-one MJX primitive of a 6- or 7-joint arm ran 25 to 500 times slower than without, the paper arm's
-not at all (``experiments/bench_sim.py --preset`` measures it); the Panda's studies looked as if they
-never finished compiling, but were stepping at seconds per primitive. Setting the flag yourself
+MJX's steps of the 6- and 7-joint arms run orders of magnitude slower, the paper arm's barely
+(``experiments/bench_codegen.py`` measures it; figures in the README). Setting the flag yourself
 (``--xla_cpu_use_fusion_emitters=true`` in XLA_FLAGS) wins.
 
 ``--host-devices N``: split a CPU host into N XLA devices, one per core by default.

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from kmfdq import arm, dq, registry, results, rollout, trials
+from kmfdq import arm, checkpoint, dq, registry, results, rollout, trials
 from kmfdq.config import SweepConfig
 from kmfdq.controller import Controller
 from kmfdq.rollout import TraceRow
@@ -156,38 +156,32 @@ class Traces:
 
 class Saver:
     """Writes the sweep's state to a run directory's checkpoint between chunks, at most every ``every_s``
-    seconds and once more when asked to stop (SIGINT: ``interrupt``), and resumes from one.
+    seconds, and once more when ``stop`` is set (by a SIGINT handler), then raises :class:`Interrupted`;
+    with ``resume``, the run starts from that checkpoint.
 
-    ``meta`` (config text, controller, devices, lanes) is stored with the state; a resumed run must
-    present the same (``checkpoint.check_matches``).
+    ``meta`` (``checkpoint.meta``: the config, controller and device count) is stored with the state;
+    a resumed run must present the same.
     """
 
     def __init__(self, path, meta: dict, every_s: float, resume: bool = False):
-        from kmfdq import checkpoint
-
         self.path, self.meta, self.every_s = path, meta, every_s
         self.last = time.monotonic()
-        self.stop = False  # set by a signal handler: save at the next chunk boundary, then raise
-        self.saved_t = None
+        self.stop = False
         self.resumed = None
         if resume:
             self.resumed = checkpoint.load(path)
             checkpoint.check_matches(self.resumed["meta"], meta)
 
     def resume(self, carry, host: "Traces"):
-        from kmfdq import checkpoint
-
+        """(primitive index, carry, lane-steps so far) of the checkpoint; the host traces take its rows."""
         r = self.resumed
         host.set_state(r["traces"])
-        self.saved_t = r["meta"]["t"]
         return r["meta"]["t"], checkpoint.restore(carry, r["carry"]), r["meta"]["lane_steps"]
 
     def maybe_save(self, t: int, carry, host: "Traces", lane_steps: Callable[[], int]) -> None:
-        from kmfdq import checkpoint
-
         if self.stop or time.monotonic() - self.last >= self.every_s:
             checkpoint.save(self.path, t, carry, host.state(), lane_steps(), {"run": self.meta})
-            self.last, self.saved_t = time.monotonic(), t
+            self.last = time.monotonic()
         if self.stop:
             raise Interrupted(self.path, t)
 
