@@ -1,7 +1,7 @@
 """The robustness study's cost against its physics floor (issue: performance at scale).
 
     python experiments/bench_sweep.py --config configs/robustness.yaml --out runs/bench_sweep.json
-    python experiments/bench_sweep.py --host-devices 1 ...   # one XLA CPU device (default: one per core)
+    python experiments/bench_sweep.py --host-devices 1 ...   # one XLA CPU device (default: cores − 1, at least one)
 
 Measures, in one process unless noted:
 * compile time of the batched rollout, cold (fresh persistent cache, in a subprocess) and warm (a
@@ -140,7 +140,7 @@ def main() -> None:
     ap.add_argument("--loop-trials", type=int, default=100, help="trials run one by one (all of them: measured, not extrapolated)")
     ap.add_argument("--big", type=int, default=1000, help="trials of the scaled-up study (0: skip)")
     ap.add_argument("--reps", type=int, default=2, help="timed runs of the study and of each looped trial (best kept)")
-    ap.add_argument("--host-devices", type=int, default=None, help="XLA CPU devices (default: one per core)")
+    ap.add_argument("--host-devices", type=int, default=None, help="XLA CPU devices (default: one fewer than the cores, at least one)")
     ap.add_argument("--skip-compile", action="store_true", help="skip the cold/warm compile subprocesses")
     args = ap.parse_args()
     args.out = cli.out_file(args.out)  # a bad --out stops before any work

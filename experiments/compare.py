@@ -19,7 +19,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--out", default=None, help="output directory (default: runs/compare-<timestamp>)")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing output directory")
     ap.add_argument("--host-devices", type=int, default=None,
-                    help="XLA CPU devices to split the trials over (default: one per core; read at start-up)")
+                    help="XLA CPU devices to split the trials over (default: one fewer than the cores, at least one; read at start-up)")
     args = ap.parse_args(argv)
 
     import time

@@ -2,8 +2,8 @@
 
     python experiments/robustness.py --config configs/robustness.yaml --out runs/robustness
 
-The trials are split over every device; on a CPU host, one XLA device per core by default
-(``--host-devices N`` to choose; see ``kmfdq/host_devices.py``). ``--controller NAME`` runs a
+The trials are split over every device; on a CPU host, one XLA device fewer than the
+cores by default (``--host-devices N`` to choose; see ``kmfdq/host_devices.py`` for why). ``--controller NAME`` runs a
 baseline instead of KMF-DQ on the same trials. A run checkpoints into its run directory; after a
 kill or Ctrl-C, the same command with ``--resume`` continues it.
 """
@@ -25,7 +25,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--resume", action="store_true", help="continue the checkpoint of an interrupted run in --out")
     ap.add_argument("--controller", default="kmfdq", choices=CONTROLLERS, help="controller to run (default kmfdq)")
     ap.add_argument("--host-devices", type=int, default=None,
-                    help="XLA CPU devices to split the trials over (default: one per core; read at start-up)")
+                    help="XLA CPU devices to split the trials over (default: one fewer than the cores, at least one; read at start-up)")
     args = ap.parse_args(argv)
 
     from kmfdq import compile_cache, report, rundir, study, sweep

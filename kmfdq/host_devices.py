@@ -5,7 +5,14 @@ MJX's steps of the 6- and 7-joint arms run orders of magnitude slower, the paper
 (``experiments/bench_codegen.py`` measures it; figures in the README). Setting the flag yourself
 (``--xla_cpu_use_fusion_emitters=true`` in XLA_FLAGS) wins.
 
-``--host-devices N``: split a CPU host into N XLA devices, one per core by default.
+``--host-devices N``: split a CPU host into N XLA devices; by default one fewer than the cores (at
+least one). Why not one per core: XLA runs each CPU device's program on its intra-op thread pool,
+one thread per core, and the batched LAPACK kernels that MJX (Cholesky of the mass matrix) and DQreg
+(eigh, solve) call every step split their batch over that same pool and wait for it. With as many
+devices as pool threads, both threads can wait at once for work that no thread is left to run: a
+study on 2 devices on this 2-core machine hung so, at 0 % CPU, both pool threads in
+``ParallelBatchMap``'s wait inside ``lapack_ssyevd_ffi`` (gdb). With fewer devices than threads, one
+thread is always free. Asking for more (``--host-devices 2`` on 2 cores) still works, at that risk.
 
 XLA fixes the CPU device count when JAX starts, so ``apply`` runs before ``import jax`` (this
 module imports nothing of JAX). The trial axis of a sweep is split over every device, so N devices
@@ -39,9 +46,14 @@ def requested(argv: list[str], default: int) -> int:
     return default
 
 
+def default_count() -> int:
+    """CPU devices by default: one fewer than the cores, at least one (see above)."""
+    return max(1, (os.cpu_count() or 1) - 1)
+
+
 def apply(argv: list[str], default: int | None = None) -> int:
-    """Sets XLA_FLAGS for ``--host-devices`` (default: one device per CPU core); returns the count asked for."""
-    n = requested(argv, (os.cpu_count() or 1) if default is None else default)
+    """Sets XLA_FLAGS for ``--host-devices`` (default: ``default_count()``); returns the count asked for."""
+    n = requested(argv, default_count() if default is None else default)
     flags = os.environ.get("XLA_FLAGS", "")
     if n > 1 and FLAG not in flags:
         os.environ["XLA_FLAGS"] = f"{flags} {FLAG}={n}".strip()

@@ -214,7 +214,9 @@ def test_sharded_over_two_devices_gives_the_same_results(hundred):
            "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir}
     cfg = {**SMALL, "trials": {**SMALL["trials"], "n": 16}}
     code = SHARDED.format(root=str(ROOT), cfg=json.dumps(cfg), keys=TRAJECTORY + ("residual",))
-    p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    # As many devices as this 2-core machine has pool threads: the batched-LAPACK deadlock of
+    # kmfdq/host_devices.py is possible (never seen in this short run); a hang fails here, not CI's clock.
+    p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr[-3000:]
     two = {k: np.asarray(v, hundred[k].dtype) for k, v in json.loads(p.stdout.strip().splitlines()[-1]).items()}
     one = {k: hundred[k][:16] for k in two}
