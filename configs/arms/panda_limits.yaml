@@ -11,5 +11,5 @@ arm:
   joint_limits: true          # the published joint ranges enforced by MuJoCo (soft limits)
 controller:
   memory: 256                 # ≥ initial_explore + budget + reexplore_max
-  explore_scale: 0.05         # exploratory moves of DQdist ≈ 0.09, as the paper arm's; 0.19 at 0.1 (README)
+  explore_scale: 0.05         # exploratory moves of median DQdist 0.10 (the paper arm: 0.085); 0.19 at 0.1 (README)
   k: 14                       # 2n neighbours: an averaged fit; with k = n + 1 = 8, 58 % against 60 % (README)
