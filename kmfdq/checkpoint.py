@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from kmfdq.config import to_dict
 from kmfdq.errors import ConfigError, RunDirError
 from kmfdq.rundir import write_atomic
 
@@ -28,8 +29,6 @@ __all__ = ["NAME", "meta", "save", "load", "restore", "check_matches"]
 def meta(cfg, controller: str, devices: int) -> dict:
     """What a resumed run must share with the run that wrote the checkpoint: every setting that can
     change a result (the whole config but ``run.checkpoint_s``), the controller and the device count."""
-    from kmfdq.config import to_dict
-
     settings = to_dict(cfg)
     settings["run"] = {**settings["run"], "checkpoint_s": None}
     return {"config": settings, "controller": controller, "devices": devices}
