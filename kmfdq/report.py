@@ -5,14 +5,27 @@ from __future__ import annotations
 import sys
 
 
-def print_progress(steps: int, horizon: int, done: int, n: int) -> None:
-    """A one-line progress bar on stderr: primitives stepped and trials finished."""
-    width = 30
-    fill = int(width * steps / horizon)
-    sys.stderr.write(f"\r[{'#' * fill}{'.' * (width - fill)}] step {steps}/{horizon}  trials finished {done}/{n}")
-    if steps >= horizon or done == n:
-        sys.stderr.write("\n")
-    sys.stderr.flush()
+class Progress:
+    """A study's progress bar (tqdm, on stderr): primitives stepped of the horizon, trials finished,
+    elapsed and ETA; silent when stderr is not a terminal. Called between chunks as
+    ``progress(steps, horizon, finished, n)``; a Ctrl-C note or a table printed after it starts on a new line."""
+
+    def __init__(self, desc: str | None = None):
+        self.desc, self.bar = desc, None
+
+    def __call__(self, steps: int, horizon: int, done: int, n: int) -> None:
+        from tqdm import tqdm
+
+        if self.bar is not None and self.bar.n >= self.bar.total:
+            return
+        if self.bar is None:
+            self.bar = tqdm(total=horizon, desc=self.desc, unit="primitive", file=sys.stderr, disable=None,
+                            dynamic_ncols=True, leave=True)
+        self.bar.update(steps - self.bar.n)
+        self.bar.set_postfix_str(f"trials finished {done}/{n}", refresh=True)
+        if steps >= horizon or done == n:
+            self.bar.update(self.bar.total - self.bar.n)  # finished early: the bar ends full
+            self.bar.close()
 
 
 def _fmt(v, spec: str) -> str:

@@ -69,7 +69,7 @@ def run(cfg_or_path: Any, controller: str | Controller | None = None, out: str |
                             cfg.run.checkpoint_s, resume)
     age = provenance.process_age_s()
     with provenance.timing() as timed, _stop_on_sigint(saver):
-        arrays = sweep.run(cfg, progress=report.print_progress if progress else None, controller=ctrl, saver=saver)
+        arrays = sweep.run(cfg, progress=report.Progress() if progress else None, controller=ctrl, saver=saver)
     m = {"controller": name, **results.metrics(cfg.trials.budget, arrays),
          "wall_s": timed["wall_s"], "devices": sweep.device_count(),
          "provenance": provenance.collect(rundir.config_yaml(cfg), timed, age)}

@@ -51,7 +51,7 @@ from kmfdq import report, study
 def progress(t, h, done, n):
     if t >= 16:
         os.kill(os.getpid(), signal.SIGKILL)
-report.print_progress = progress
+report.Progress = lambda: progress
 study.run({str(cfg_path)!r}, out={str(out)!r})
 """, tmp_path)
     assert p.returncode == -9, p.stderr[-2000:]
@@ -77,7 +77,7 @@ import robustness
 def progress(t, h, done, n):
     if t == 8:
         os.kill(os.getpid(), signal.SIGINT)  # as a Ctrl-C would
-report.print_progress = progress
+report.Progress = lambda: progress
 sys.argv = ["robustness.py"]
 cli.guarded(lambda: robustness.main(["--config", {str(cfg_path)!r}, "--out", {str(out)!r}]))
 """, tmp_path)

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from kmfdq import cli, errors, rundir
+from kmfdq import cli, errors, report, rundir
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
@@ -95,3 +95,11 @@ def test_no_traceback_from_the_real_command(tmp_path):
     assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
     assert p.stderr.strip() == f"robustness.py: error: config file {tmp_path / 'nope.yaml'}: no such file"
     assert "warp" not in p.stdout + p.stderr
+
+
+def test_progress_is_silent_off_a_terminal(capsys):
+    bar = report.Progress()
+    for steps, done in ((0, 0), (10, 1), (20, 2)):
+        bar(steps, 40, done, 2)
+    bar(40, 40, 2, 2)  # after the end: ignored
+    assert capsys.readouterr().err == ""
