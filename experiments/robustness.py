@@ -5,7 +5,9 @@
 The trials are split over every device; on a CPU host, one XLA device fewer than the
 cores by default (``--host-devices N`` to choose; see ``kmfdq/host_devices.py`` for why). ``--controller NAME`` runs a
 baseline instead of KMF-DQ on the same trials. A run checkpoints into its run directory; after a
-kill or Ctrl-C, the same command with ``--resume`` continues it.
+kill or Ctrl-C, the same command with ``--resume`` continues it. ``--set KEY=VALUE`` changes one
+setting; ``--set KEY=V1,V2,...`` (or a ``grid:`` section in the config, ``kmfdq/grid.py``) runs a grid,
+one study per cell, into ``<out>/cells/`` with ``grid.json``, ``grid.md`` and ``grid.png``.
 """
 
 from __future__ import annotations
@@ -23,20 +25,36 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--out", default=None, help="run directory (default: runs/robustness-<timestamp>)")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing run directory")
     ap.add_argument("--resume", action="store_true", help="continue the checkpoint of an interrupted run in --out")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=V[,V...]",
+                    help="set a dotted config key (controller.k=6); several values sweep it as a grid axis")
     ap.add_argument("--controller", default="kmfdq", choices=CONTROLLERS, help="controller to run (default kmfdq)")
     ap.add_argument("--host-devices", type=int, default=None,
                     help="XLA CPU devices to split the trials over (default: one fewer than the cores, at least one; read at start-up)")
     args = ap.parse_args(argv)
 
-    from kmfdq import compile_cache, report, rundir, study, sweep
+    from kmfdq import compile_cache, config, grid, report, rundir, study, sweep
 
-    cfg = study.load(args.config)  # validated before any JAX work
+    data = config.read(args.config)
+    overrides, axes = grid.parse_sets(args.set)
+    if grid.is_grid(data) or axes:  # every cell validated before any JAX work
+        if args.resume:
+            raise config.ConfigError("grid: --resume continues one study, not a grid (resume a cell's run directory)")
+        cells = grid.cells(data, args.set)
+        compile_cache.enable()
+        out = args.out or rundir.default("grid")
+        runs = study.grid(data, args.set, args.controller, out=out, overwrite=args.overwrite)
+        rows = {c.id: {"settings": c.settings, "metrics": runs[c.id].metrics} for c in cells}
+        print(report.grid_table(rows))
+        print(f"{len(runs)} cells; output: {out}")
+        return rows
+    cfg = config.from_dict(config.SweepConfig, grid.with_overrides(data, overrides))  # validated before any JAX work
     compile_cache.enable()
     out = args.out or rundir.default("robustness")
     try:
         r = study.run(cfg, args.controller, out=out, overwrite=args.overwrite, resume=args.resume)
     except sweep.Interrupted as e:
-        print(f"stopped at primitive {e.t}; to continue: python {' '.join(sys.argv[:1])} --config {args.config} "
+        sets = "".join(f" --set {s}" for s in args.set)
+        print(f"stopped at primitive {e.t}; to continue: python {sys.argv[0]} --config {args.config}{sets} "
               f"--controller {args.controller} --out {out} --resume", file=sys.stderr)
         raise SystemExit(130) from None
     print(report.table(r.metrics))

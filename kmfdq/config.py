@@ -356,6 +356,11 @@ def from_dict(cls: type, data: dict) -> Any:
 
 def load(path: str | Path, cls: type = SweepConfig) -> Any:
     """Read and validate a YAML config file; a file that cannot be read or parsed is a ConfigError naming it."""
+    return from_dict(cls, read(path))
+
+
+def read(path: str | Path) -> dict:
+    """A YAML config file's mapping, not yet validated (a file that cannot be read or parsed: ConfigError)."""
     try:
         with open(path) as f:
             data = yaml.safe_load(f)
@@ -369,7 +374,7 @@ def load(path: str | Path, cls: type = SweepConfig) -> Any:
         where = getattr(e, "problem_mark", None)
         at = f" at line {where.line + 1}, column {where.column + 1}" if where is not None else ""
         raise ConfigError(f"config file {path}: not valid YAML{at} ({getattr(e, 'problem', None) or e})") from None
-    return from_dict(cls, {} if data is None else data)
+    return {} if data is None else data
 
 
 def to_dict(cfg: Any) -> dict:

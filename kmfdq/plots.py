@@ -1,4 +1,4 @@
-"""Figures: the sweep's success curve and the polygon experiment's Figs. 3–6."""
+"""Figures: the sweep's success curve, a grid's settings, and the polygon experiment's Figs. 3–6."""
 
 from __future__ import annotations
 
@@ -54,6 +54,29 @@ def compare_curves(budget: int, runs: dict[str, dict], path: Path) -> None:
     ax.set(xlabel="primitives spent", ylabel="fraction of trials at target", ylim=(0, 1.02),
            title=f"{n} identical trials per controller")
     ax.legend(loc="lower right")
+    _save(fig, path)
+
+
+def grid_figure(rows: dict[str, dict], path: Path) -> None:
+    """Success rate and median primitives against each swept setting (one column per setting; cells
+    that share a value of it are drawn side by side)."""
+    keys = list(next(iter(rows.values()))["settings"])
+    fig, ax = plt.subplots(2, len(keys), figsize=(4.5 * len(keys), 6), squeeze=False)
+    for j, key in enumerate(keys):
+        values = []
+        for row in rows.values():
+            v = row["settings"][key]
+            values.append(v if isinstance(v, (int, float)) and not isinstance(v, bool) else str(v))
+        numeric = all(isinstance(v, (int, float)) for v in values)
+        x = values if numeric else [sorted(set(values), key=str).index(v) for v in values]
+        m = [row["metrics"] for row in rows.values()]
+        ax[0, j].plot(x, [100 * r["success_rate"] for r in m], "o")
+        ax[1, j].plot(x, [r["steps_median"] if r["steps_median"] is not None else np.nan for r in m], "o")
+        ax[0, j].set(ylabel="success %", title=key)
+        ax[1, j].set(xlabel=key, ylabel="primitives, median")
+        if not numeric:
+            for a in ax[:, j]:
+                a.set_xticks(range(len(set(values))), sorted(set(values), key=str))
     _save(fig, path)
 
 

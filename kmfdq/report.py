@@ -60,3 +60,19 @@ def compare_table(metrics: dict[str, dict]) -> str:
             f"{_fmt(m['pos_err_mm_median'], '.2f')} mm, {_fmt(m['ori_err_deg_median'], '.2f')}°",
             ", ".join(f"{k} {v}" for k, v in m["failures"].items() if v))) + " |")
     return "\n".join(lines)
+
+
+def grid_table(rows: dict[str, dict]) -> str:
+    """A markdown table, one row per grid cell (``grid.json``: cell id → settings and metrics)."""
+    keys = list(next(iter(rows.values()))["settings"])
+    head = (*keys, "success", "control-only", "steps median / p90", "median error", "re-explorations", "wall s")
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row in rows.values():
+        m, st = row["metrics"], row["settings"]
+        lines.append("| " + " | ".join((
+            *(str(st[k]) for k in keys),
+            _fmt(100 * m["success_rate"], ".0f") + " %", _fmt(100 * m["success_rate_control_steps"], ".0f") + " %",
+            f"{_fmt(m['steps_median'], 'g')} / {_fmt(m['steps_p90'], '.1f')}",
+            f"{_fmt(m['pos_err_mm_median'], '.2f')} mm, {_fmt(m['ori_err_deg_median'], '.2f')}°",
+            _fmt(m["summary"].get("reexplored"), ".1f"), _fmt(m["wall_s"], ".1f"))) + " |")
+    return "\n".join(lines)

@@ -47,8 +47,10 @@ def load(cfg_or_path: Any, cls: type = SweepConfig):
 
 
 def run(cfg_or_path: Any, controller: str | Controller | None = None, out: str | Path | None = None,
-        progress: bool = True, overwrite: bool = False, resume: bool = False) -> Result:
+        progress: bool = True, overwrite: bool = False, resume: bool = False) -> Result | dict[str, Result]:
     """Runs one study; writes a run directory (config, metrics, arrays, success figure) when ``out`` is given.
+
+    A config with a ``grid:`` section runs as :func:`grid` and returns its cells' results by cell id.
 
     The config is validated and the run directory claimed before any JAX work, so a bad config or an
     existing run directory (without ``overwrite``) stops at once. With ``out``, the state between
@@ -56,6 +58,10 @@ def run(cfg_or_path: Any, controller: str | Controller | None = None, out: str |
     :class:`~kmfdq.sweep.Interrupted`); ``resume=True`` continues a run directory's checkpoint and
     ends with the arrays an uninterrupted run would have. The checkpoint is removed once the run is complete.
     """
+    if not isinstance(cfg_or_path, SweepConfig) and _is_grid(cfg_or_path):
+        if resume:
+            raise config.ConfigError("grid: --resume continues one study, not a grid (resume a cell's run directory)")
+        return grid(cfg_or_path, None, controller, out, progress, overwrite)
     cfg = load(cfg_or_path)
     path = rundir.claim(out, "robustness", overwrite, resume) if out is not None else None
     if controller is None or isinstance(controller, str):
@@ -101,6 +107,46 @@ def _stop_on_sigint(saver):
         yield
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+def grid(cfg_or_path: Any, sets: list[str] | None = None, controller: str | Controller | None = None,
+         out: str | Path | None = None, progress: bool = True, overwrite: bool = False) -> dict[str, Result]:
+    """Runs every cell of a grid config (``kmfdq.grid``: a ``grid:`` section and/or ``--set`` axes).
+
+    Every cell's config is validated before any work. With ``out``: ``out/cells/<cell id>/`` run
+    directories, ``grid.json`` (cell id → settings and metrics), ``grid.md`` (a table) and ``grid.png``.
+    """
+    from kmfdq import grid as grid_
+
+    data = _mapping(cfg_or_path)
+    cells = grid_.cells(data, sets)
+    path = rundir.create(out, "grid", overwrite) if out is not None else None
+    runs, rows = {}, {}
+    for i, cell in enumerate(cells):
+        if progress:
+            print(f"cell {i + 1}/{len(cells)}: {cell.id}", flush=True)
+        runs[cell.id] = run(cell.config, controller, None if path is None else path / "cells" / cell.id, progress)
+        rows[cell.id] = {"settings": cell.settings, "metrics": runs[cell.id].metrics}
+    if path is not None:
+        from kmfdq import plots
+
+        plots.grid_figure(rows, path / "grid.png")
+        rundir.write_atomic(path / "grid.md", report.grid_table(rows) + "\n")
+        rundir.write_atomic(path / "grid.json", json.dumps(rows, indent=2) + "\n")  # last: the grid is complete
+    return runs
+
+
+def _is_grid(cfg_or_path: Any) -> bool:
+    from kmfdq import grid as grid_
+
+    return isinstance(cfg_or_path, (dict, str, Path)) and grid_.is_grid(_mapping(cfg_or_path))
+
+
+def _mapping(cfg_or_path: Any) -> dict:
+    """A config path or mapping as a plain mapping (for grids, whose cells are built from it)."""
+    if isinstance(cfg_or_path, dict):
+        return cfg_or_path
+    return config.read(cfg_or_path)
 
 
 def compare(cfg_or_path: Any, out: str | Path | None = None, progress: bool = True,
