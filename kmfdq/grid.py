@@ -77,19 +77,19 @@ def with_overrides(data: dict, overrides: dict) -> dict:
     """A copy of the config mapping with each dotted key set (``--set key=value``)."""
     data = copy.deepcopy(data)
     for key, value in overrides.items():
-        _field_type(key)
+        _check_key(key)
         _set(data, key, value)
     return data
 
 
-def _field_type(key: str) -> None:
+def _check_key(key: str) -> None:
     """Raises unless the dotted key names a field of the study config."""
     cls: Any = SweepConfig
     parts = key.split(".")
     for i, name in enumerate(parts):
         fields = {f.name: f for f in dataclasses.fields(cls)} if dataclasses.is_dataclass(cls) else {}
-        check(name in fields, key, f"a setting of the config ({'.'.join(parts[:i]) or 'top level'} "
-                                                  f"has {sorted(fields) or 'no sub-settings'})")
+        section = ".".join(parts[:i]) or "top level"
+        check(name in fields, key, f"a setting of the config ({section} has {sorted(fields) or 'no sub-settings'})")
         hint = typing.get_type_hints(cls)[name]
         cls = next((a for a in typing.get_args(hint) if dataclasses.is_dataclass(a)), hint)
 
@@ -128,7 +128,7 @@ def cells(data: dict, sets: list[str] | None = None) -> list[Cell]:
     data = with_overrides(data, overrides)
     check(bool(axes), "grid.axes", "at least one swept setting")
     for key, values in axes.items():
-        _field_type(key)
+        _check_key(key)
         check(isinstance(values, list) and len(values) > 0, f"grid.axes.{key}", "a non-empty list of values")
     keys = list(axes)
     if mode == "zip":
