@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from kmfdq import checkpoint, config, provenance, registry, report, results, rundir, sweep
+from kmfdq import grid as grid_  # (study.grid is the function)
 from kmfdq.config import CompareConfig, SweepConfig
 from kmfdq.controller import Controller
 
@@ -116,8 +117,6 @@ def grid(cfg_or_path: Any, sets: list[str] | None = None, controller: str | Cont
     Every cell's config is validated before any work. With ``out``: ``out/cells/<cell id>/`` run
     directories, ``grid.json`` (cell id → settings and metrics), ``grid.md`` (a table) and ``grid.png``.
     """
-    from kmfdq import grid as grid_
-
     data = _mapping(cfg_or_path)
     cells = grid_.cells(data, sets)
     path = rundir.create(out, "grid", overwrite) if out is not None else None
@@ -137,8 +136,6 @@ def grid(cfg_or_path: Any, sets: list[str] | None = None, controller: str | Cont
 
 
 def _is_grid(cfg_or_path: Any) -> bool:
-    from kmfdq import grid as grid_
-
     return isinstance(cfg_or_path, (dict, str, Path)) and grid_.is_grid(_mapping(cfg_or_path))
 
 
