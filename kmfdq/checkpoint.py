@@ -20,9 +20,8 @@ import numpy as np
 
 from kmfdq.config import to_dict
 from kmfdq.errors import ConfigError, RunDirError
-from kmfdq.rundir import write_atomic
+from kmfdq.rundir import CHECKPOINT as NAME, write_atomic
 
-NAME = "checkpoint.npz"
 __all__ = ["NAME", "meta", "save", "load", "restore", "check_matches"]
 
 

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 from typing import Callable
 
 from kmfdq.errors import UsageError
+from kmfdq.rundir import make_writable, write_atomic
 
 
 def guarded(main: Callable[[], object], argv0: str | None = None) -> None:
@@ -27,10 +29,7 @@ def out_file(path: str | None) -> Path | None:
     if p.is_dir():
         raise UsageError(f"--out {p}: is a directory, expected a JSON file name")
     try:
-        p.parent.mkdir(parents=True, exist_ok=True)
-        probe = p.with_name(f".{p.name}.write-test")
-        probe.write_bytes(b"")
-        probe.unlink()
+        make_writable(p.parent)
     except OSError as e:
         raise UsageError(f"--out {p}: cannot be written ({e.strerror or e})") from None
     return p
@@ -40,9 +39,5 @@ def write_json(path: Path | None, obj) -> None:
     """Writes ``obj`` as JSON to ``path`` (atomically; nothing when path is None) and says where."""
     if path is None:
         return
-    import json
-
-    from kmfdq.rundir import write_atomic
-
     write_atomic(path, json.dumps(obj, indent=2) + "\n")
     print(f"wrote {path}")

@@ -29,11 +29,16 @@ FLAG = "--xla_force_host_platform_device_count"
 CODEGEN_FLAG = "--xla_cpu_use_fusion_emitters"
 
 
+def _add_flag(flag: str, value) -> None:
+    """Appends ``flag=value`` to XLA_FLAGS unless the flag is there already (the user's setting wins)."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if flag not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {flag}={value}".strip()
+
+
 def cpu_codegen() -> None:
     """Adds ``--xla_cpu_use_fusion_emitters=false`` to XLA_FLAGS unless it is there already (see above)."""
-    flags = os.environ.get("XLA_FLAGS", "")
-    if CODEGEN_FLAG not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} {CODEGEN_FLAG}=false".strip()
+    _add_flag(CODEGEN_FLAG, "false")
 
 
 def requested(argv: list[str], default: int) -> int:
@@ -54,7 +59,6 @@ def default_count() -> int:
 def apply(argv: list[str], default: int | None = None) -> int:
     """Sets XLA_FLAGS for ``--host-devices`` (default: ``default_count()``); returns the count asked for."""
     n = requested(argv, default_count() if default is None else default)
-    flags = os.environ.get("XLA_FLAGS", "")
-    if n > 1 and FLAG not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} {FLAG}={n}".strip()
+    if n > 1:
+        _add_flag(FLAG, n)
     return n

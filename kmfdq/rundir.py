@@ -16,6 +16,10 @@ from kmfdq.config import to_dict
 from kmfdq.errors import RunDirError
 
 
+CHECKPOINT = "checkpoint.npz"
+"""A run directory's checkpoint of an unfinished run (``kmfdq.checkpoint``)."""
+
+
 def default(name: str) -> Path:
     """``runs/<name>-<timestamp>``: where a CLI writes when given no ``--out``."""
     return Path("runs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -35,13 +39,18 @@ def create(out: str | Path | None, name: str, overwrite: bool = False) -> Path:
             raise RunDirError(f"run directory {path} exists and is not empty; pass --overwrite to replace it")
         shutil.rmtree(path)
     try:
-        path.mkdir(parents=True, exist_ok=True)
-        probe = path / ".write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
+        make_writable(path)
     except OSError as e:
         raise RunDirError(f"run directory {path}: cannot be written ({e.strerror or e})") from None
     return path
+
+
+def make_writable(folder: Path) -> None:
+    """Makes ``folder`` (and its parents) and proves a file can be written in it; OSError otherwise."""
+    folder.mkdir(parents=True, exist_ok=True)
+    probe = folder / ".write-test"
+    probe.write_bytes(b"")
+    probe.unlink()
 
 
 def claim(out: str | Path | None, name: str, overwrite: bool = False, resume: bool = False) -> Path:
@@ -53,8 +62,8 @@ def claim(out: str | Path | None, name: str, overwrite: bool = False, resume: bo
     path = Path(out)
     if (path / "metrics.json").exists():
         raise RunDirError(f"run directory {path} holds a complete run (metrics.json): nothing to resume")
-    if not (path / "checkpoint.npz").is_file():
-        raise RunDirError(f"run directory {path}: no checkpoint.npz to resume from")
+    if not (path / CHECKPOINT).is_file():
+        raise RunDirError(f"run directory {path}: no {CHECKPOINT} to resume from")
     return path
 
 
