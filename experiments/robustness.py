@@ -13,7 +13,9 @@ one study per cell, into ``<out>/cells/`` with ``grid.json``, ``grid.md`` and ``
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+from pathlib import Path
 
 from kmfdq import cli, host_devices
 from kmfdq.config import CONTROLLERS
@@ -38,15 +40,13 @@ def main(argv: list[str] | None = None) -> dict:
     overrides, axes = grid.parse_sets(args.set)
     if grid.is_grid(data) or axes:  # every cell validated before any JAX work
         if args.resume:
-            raise config.ConfigError("grid: --resume continues one study, not a grid (resume a cell's run directory)")
-        cells = grid.cells(data, args.set)
+            raise config.ConfigError(grid.NO_RESUME)
         compile_cache.enable()
-        out = args.out or rundir.default("grid")
+        out = Path(args.out or rundir.default("grid"))
         runs = study.grid(data, args.set, args.controller, out=out, overwrite=args.overwrite)
-        rows = {c.id: {"settings": c.settings, "metrics": runs[c.id].metrics} for c in cells}
-        print(report.grid_table(rows))
+        print((out / "grid.md").read_text(), end="")  # the table study.grid wrote
         print(f"{len(runs)} cells; output: {out}")
-        return rows
+        return json.loads((out / "grid.json").read_text())
     cfg = config.from_dict(config.SweepConfig, grid.with_overrides(data, overrides))  # validated before any JAX work
     compile_cache.enable()
     out = args.out or rundir.default("robustness")

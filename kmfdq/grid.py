@@ -31,6 +31,7 @@ from kmfdq.errors import ConfigError, check
 __all__ = ["Cell", "is_grid", "parse_sets", "with_overrides", "cells"]
 
 MODES = ("product", "zip")
+NO_RESUME = "grid: --resume continues one study, not a grid (resume a cell's run directory)"
 _GRID_KEYS = {"mode", "max_cells", "axes"}
 
 
@@ -111,8 +112,7 @@ def _label(key: str, value) -> str:
 def cells(data: dict, sets: list[str] | None = None) -> list[Cell]:
     """The cells of a config mapping with a ``grid:`` section and/or ``--set`` axes, each config validated."""
     check(isinstance(data, dict), "config", "a mapping at the top level")
-    data = copy.deepcopy(data)
-    spec = data.pop("grid", None) or {}
+    spec = data.get("grid") or {}
     check(isinstance(spec, dict), "grid", "a mapping {mode, max_cells, axes}")
     unknown = set(spec) - _GRID_KEYS
     check(not unknown, f"grid.{sorted(unknown)[0] if unknown else ''}", f"one of {sorted(_GRID_KEYS)}")
@@ -125,7 +125,7 @@ def cells(data: dict, sets: list[str] | None = None) -> list[Cell]:
     check(isinstance(axes, dict), "grid.axes", "a mapping of dotted keys to lists of values")
     overrides, set_axes = parse_sets(sets or [])
     axes = {**axes, **set_axes}
-    data = with_overrides(data, overrides)
+    data = with_overrides({k: v for k, v in data.items() if k != "grid"}, overrides)  # a copy
     check(bool(axes), "grid.axes", "at least one swept setting")
     for key, values in axes.items():
         _check_key(key)

@@ -10,8 +10,8 @@ class Progress:
     elapsed and ETA; silent when stderr is not a terminal. Called between chunks as
     ``progress(steps, horizon, finished, n)``; a Ctrl-C note or a table printed after it starts on a new line."""
 
-    def __init__(self, desc: str | None = None):
-        self.desc, self.bar = desc, None
+    def __init__(self):
+        self.bar = None
 
     def __call__(self, steps: int, horizon: int, done: int, n: int) -> None:
         from tqdm import tqdm
@@ -19,7 +19,7 @@ class Progress:
         if self.bar is not None and self.bar.n >= self.bar.total:
             return
         if self.bar is None:
-            self.bar = tqdm(total=horizon, desc=self.desc, unit="primitive", file=sys.stderr, disable=None,
+            self.bar = tqdm(total=horizon, unit="primitive", file=sys.stderr, disable=None,
                             dynamic_ncols=True, leave=True)
         self.bar.update(steps - self.bar.n)
         self.bar.set_postfix_str(f"trials finished {done}/{n}", refresh=True)

@@ -59,10 +59,12 @@ def run(cfg_or_path: Any, controller: str | Controller | None = None, out: str |
     :class:`~kmfdq.sweep.Interrupted`); ``resume=True`` continues a run directory's checkpoint and
     ends with the arrays an uninterrupted run would have. The checkpoint is removed once the run is complete.
     """
-    if not isinstance(cfg_or_path, SweepConfig) and _is_grid(cfg_or_path):
-        if resume:
-            raise config.ConfigError("grid: --resume continues one study, not a grid (resume a cell's run directory)")
-        return grid(cfg_or_path, None, controller, out, progress, overwrite)
+    if isinstance(cfg_or_path, (dict, str, Path)):
+        cfg_or_path = _mapping(cfg_or_path)  # a file is read once
+        if grid_.is_grid(cfg_or_path):
+            if resume:
+                raise config.ConfigError(grid_.NO_RESUME)
+            return grid(cfg_or_path, None, controller, out, progress, overwrite)
     cfg = load(cfg_or_path)
     path = rundir.claim(out, "robustness", overwrite, resume) if out is not None else None
     if controller is None or isinstance(controller, str):
@@ -133,10 +135,6 @@ def grid(cfg_or_path: Any, sets: list[str] | None = None, controller: str | Cont
         rundir.write_atomic(path / "grid.md", report.grid_table(rows) + "\n")
         rundir.write_atomic(path / "grid.json", json.dumps(rows, indent=2) + "\n")  # last: the grid is complete
     return runs
-
-
-def _is_grid(cfg_or_path: Any) -> bool:
-    return isinstance(cfg_or_path, (dict, str, Path)) and grid_.is_grid(_mapping(cfg_or_path))
 
 
 def _mapping(cfg_or_path: Any) -> dict:
