@@ -48,15 +48,15 @@ from kmfdq.controller import Controller, Decision  # noqa: E402
 
 COMPILE_SNIPPET = """
 import json, math, sys, time
-from kmfdq import arm, compile_cache, config, registry, rollout, trials
+from kmfdq import arm, compile_cache, config, registry, rollout, sweep, trials
 import jax, jax.numpy as jnp
 compile_cache.enable({cache!r})
 cfg = config.load({cfg!r})
 t0 = time.perf_counter()
-ro = rollout.make_rollout(cfg.arm, cfg.primitive, registry.build("kmfdq", cfg), cfg.run.chunk)
+ro = sweep.programs(cfg, registry.build("kmfdq", cfg))
 ndev = len(jax.devices())
 trials = rollout.shard(trials.sample(cfg, jnp.arange(ndev * math.ceil(cfg.trials.n / ndev))), ro.mesh)
-arms = arm.Variation(trials.link_scale, trials.link_masses)
+arms = rollout.Setup(arm.Variation(trials.link_scale, trials.link_masses), trials.event_at, trials.obs_key)
 targets = ro.fk(arms, trials.q_target)
 carry = ro.start(arms, trials.q_start, trials.key)
 t1 = time.perf_counter()

@@ -22,9 +22,11 @@ from kmfdq.robot import LINK_RADIUS, Arm, geometry, link_fields
 __all__ = [
     "INSTANCE_FIELDS",
     "Variation",
+    "Change",
     "mjcf",
     "build",
     "instances",
+    "instance",
     "reset",
     "observe",
     "fk",
@@ -145,6 +147,41 @@ def instances(model: mjx.Model, arm: Arm, var: Variation) -> tuple[mjx.Model, mj
     in_axes = jax.tree_util.tree_map(lambda _: None, model)
     in_axes = in_axes.replace(**{k: 0 for k in fields})
     return batched, in_axes
+
+
+class Change(NamedTuple):
+    """One trial's arm relative to its drawn one, as an event leaves it (``kmfdq.events``)."""
+
+    link_scale: jax.Array  # (n,) factor on each DH row's lengths
+    mass_scale: jax.Array  # (n,) factor on each link's mass
+    joint_offset: jax.Array  # (n,) rad added to each joint's zero
+    tool: jax.Array  # (3,) m, a massless extension in the end-effector frame
+    tool_quat: jax.Array  # (4,) its rotation in that frame
+
+    @staticmethod
+    def none(n: int, dtype=None) -> "Change":
+        """No change."""
+        one, zero = jnp.ones((n,), dtype), jnp.zeros((n,), dtype)
+        return Change(one, one, zero, jnp.zeros((3,), dtype), quat.identity(dtype=dtype))
+
+
+def instance(model: mjx.Model, arm: Arm, link_scale, link_masses, change: Change) -> mjx.Model:
+    """The model of one trial's arm (link factors and masses (n,)) after ``change``; vmappable.
+
+    The link fields are ``instances``'; a bent joint turns its body about the joint axis (the same
+    as adding the offset to the joint angle), and a tool moves and turns the "ee" site without mass.
+    """
+    dtype = model.body_pos.dtype
+    fields = link_fields(arm, jnp.asarray(link_scale, dtype) * change.link_scale,
+                         jnp.asarray(link_masses, dtype) * change.mass_scale, xp=jnp)
+    half = 0.5 * jnp.asarray(change.joint_offset, dtype)
+    rz = jnp.stack([jnp.cos(half), jnp.zeros_like(half), jnp.zeros_like(half), jnp.sin(half)], axis=-1)
+    body_quat = model.body_quat.at[1:].set(quat.mul(model.body_quat[1:], rz))
+    site_quat = model.site_quat[0]
+    site_pos = fields.pop("site_pos")[0] + quat.rotate(site_quat, jnp.asarray(change.tool, dtype))
+    return model.replace(**{k: v.astype(getattr(model, k).dtype) for k, v in fields.items()},
+                         body_quat=body_quat, site_pos=site_pos[None],
+                         site_quat=quat.mul(site_quat, jnp.asarray(change.tool_quat, dtype))[None])
 
 
 def _strong(data: mjx.Data, dtype) -> mjx.Data:

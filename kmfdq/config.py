@@ -42,6 +42,10 @@ class Primitive:
             object.__setattr__(self, name, float(v))
 
 
+FORGET = ("none", "surprise")
+"""Memory policies of KMF-DQ (``ControllerConfig.forget``)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class RegressionConfig:
     """DQreg solver settings (eqs. 16–17)."""
@@ -69,6 +73,7 @@ class ControllerConfig:
     reexplore_max: int = 40
     surprise_ratio: float = 2.0
     surprise_min: float = 0.005
+    forget: str = "none"  # "surprise": after a surprise, older entries are neighbours only when fresh ones run short
     regression: RegressionConfig = RegressionConfig()
 
     def for_joints(self, n: int) -> "ControllerConfig":
@@ -97,6 +102,7 @@ class ControllerConfig:
         _check(self.reexplore_max >= 0, f"{key}.reexplore_max", "a count ≥ 0")
         _check(self.surprise_ratio > 0, f"{key}.surprise_ratio", "a ratio > 0")
         _check(self.surprise_min >= 0, f"{key}.surprise_min", "a distance ≥ 0")
+        _check(self.forget in FORGET, f"{key}.forget", f"one of {list(FORGET)}, got {self.forget!r}")
         self.regression.validate(f"{key}.regression")
 
 
@@ -198,6 +204,72 @@ class RunConfig:
         _check(self.checkpoint_s >= 0, f"{key}.checkpoint_s", "seconds ≥ 0 between checkpoints")
 
 
+CHANGE_KINDS = ("link_scale", "mass_scale", "joint_offset_deg", "tool")
+"""What an event can change; ``tool_euler_deg`` goes with ``tool``."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Event:
+    """A change to every trial's arm from primitive ``at`` on (0-based, exploration counted); the
+    controller is not told.
+
+    ``at`` is a primitive index or ``[lo, hi]`` (each trial draws one, uniform, inclusive). Each kind
+    named replaces what an earlier event (in list order) set for it; the others stay as they were:
+    ``link_scale`` (n factors on each DH row's lengths), ``mass_scale`` (n factors on the links'
+    masses: a payload), ``joint_offset_deg`` (n degrees added to the joints' zeros: a bent joint),
+    ``tool`` (a massless rigid extension of the end effector: m in the end-effector frame, turned by
+    ``tool_euler_deg``, XYZ).
+    """
+
+    at: int | tuple[int, ...]
+    link_scale: tuple[float, ...] | None = None
+    mass_scale: tuple[float, ...] | None = None
+    joint_offset_deg: tuple[float, ...] | None = None
+    tool: tuple[float, ...] | None = None
+    tool_euler_deg: tuple[float, ...] | None = None
+
+    @property
+    def at_range(self) -> tuple[int, int]:
+        """(lo, hi), the primitives a trial's event may fall on (inclusive)."""
+        return (self.at, self.at) if isinstance(self.at, int) else tuple(self.at)
+
+    def validate(self, key: str, n: int) -> None:
+        at = self.at
+        if isinstance(at, int):
+            _check(at >= 0, f"{key}.at", f"a primitive index ≥ 0, got {at}")
+        else:
+            _check(len(at) == 2 and 0 <= at[0] <= at[1], f"{key}.at",
+                   f"a primitive index ≥ 0 or [lo, hi] with 0 ≤ lo ≤ hi, got {list(at)}")
+        named = [k for k in CHANGE_KINDS + ("tool_euler_deg",) if getattr(self, k) is not None]
+        _check(named, key, f"at least one change: {list(CHANGE_KINDS)} (tool_euler_deg with tool)")
+        for name, size, ok, what in (("link_scale", n, lambda v: v > 0, "factors > 0"),
+                                     ("mass_scale", n, lambda v: v > 0, "factors > 0"),
+                                     ("joint_offset_deg", n, lambda v: True, "angles in degrees"),
+                                     ("tool", 3, lambda v: True, "coordinates in m"),
+                                     ("tool_euler_deg", 3, lambda v: True, "Euler XYZ angles in degrees")):
+            v = getattr(self, name)
+            if v is not None:
+                _check(len(v) == size and all(ok(x) for x in v), f"{key}.{name}",
+                       f"{size} {what}{' (one per joint)' if size == n and name != 'tool' else ''}, got {list(v)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ObservationConfig:
+    """The camera: Gaussian noise on every pose a controller sees (position per axis in mm, orientation
+    as a rotation vector per axis in degrees). Success and errors are judged on the true pose."""
+
+    noise_position_mm: float = 0.0
+    noise_orientation_deg: float = 0.0
+
+    @property
+    def noisy(self) -> bool:
+        return self.noise_position_mm > 0 or self.noise_orientation_deg > 0
+
+    def validate(self, key: str) -> None:
+        _check(self.noise_position_mm >= 0, f"{key}.noise_position_mm", "a standard deviation ≥ 0 mm")
+        _check(self.noise_orientation_deg >= 0, f"{key}.noise_orientation_deg", "a standard deviation ≥ 0 degrees")
+
+
 @dataclasses.dataclass(frozen=True)
 class SweepConfig:
     """The robustness sweep (Section 5): ``configs/robustness.yaml``."""
@@ -209,6 +281,8 @@ class SweepConfig:
     controller: ControllerConfig = ControllerConfig()
     baselines: BaselinesConfig = BaselinesConfig()
     run: RunConfig = RunConfig()
+    events: tuple[Event, ...] = ()
+    observation: ObservationConfig = ObservationConfig()
 
     def __post_init__(self):
         object.__setattr__(self, "controller", self.controller.for_joints(self.arm.n))
@@ -218,6 +292,9 @@ class SweepConfig:
             v = getattr(self, f.name)
             if f.name == "trials":
                 v.validate(_join(key, f.name), self.arm)
+            elif f.name == "events":
+                for i, e in enumerate(v):
+                    e.validate(_join(key, f"events[{i}]"), self.arm.n)
             elif hasattr(v, "validate"):
                 v.validate(_join(key, f.name))
         c = self.controller

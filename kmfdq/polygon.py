@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from kmfdq import arm, dq, registry, results, rollout, quat
+from kmfdq import dq, registry, results, rollout, quat
 from kmfdq.config import PolygonConfig
 
 CHUNK = 10
@@ -29,7 +29,7 @@ def run(cfg: PolygonConfig, controller: str = "kmfdq") -> dict:
     ctrl = registry.build(controller, cfg)
     ro = rollout.make_rollout(cfg.arm, cfg.primitive, ctrl, CHUNK, devices=1)  # one trial
     dtype = jnp.zeros(()).dtype
-    arms = arm.Variation(jnp.ones((1, cfg.arm.n), dtype), jnp.asarray([cfg.arm.link_masses], dtype))
+    arms = rollout.nominal_setup(cfg.arm, 1, dtype)
     q0 = jnp.deg2rad(jnp.asarray([cfg.start_deg], dtype))
     key = jax.random.split(jax.random.key(cfg.seed), 1)
     carry = ro.start(arms, q0, key)

@@ -15,6 +15,7 @@ class Reason(enum.IntEnum):
     SUCCESS = 0  # the controller held within σ of the target
     BUDGET = 1  # the control budget (or the trace's horizon) ran out first
     NAN = 2  # the simulation or the controller produced a non-finite pose
+    OFF_TARGET = 3  # the controller held where the true pose is not within σ (it saw a noisy pose within σ)
 
 
 REASONS = tuple(r.name.lower() for r in Reason)
@@ -23,7 +24,8 @@ REASONS = tuple(r.name.lower() for r in Reason)
 HARNESS_ARRAYS = ("q_start", "q_target", "link_scale", "link_masses", "target", "final_pose", "steps",
                   "control_steps", "done_step", "done_control_step", "reached", "reason", "pos_err_m",
                   "ori_err_rad", "final_dist", "dist_trace", "tau_trace", "pose_trace", "qpos_trace",
-                  "lane_steps")
+                  "lane_steps", "event_at", "explored_after", "after_link_scale", "after_mass_scale",
+                  "after_joint_offset_rad", "after_tool", "after_tool_quat")
 
 
 def errors(pose, target) -> tuple[np.ndarray, np.ndarray]:
@@ -33,12 +35,12 @@ def errors(pose, target) -> tuple[np.ndarray, np.ndarray]:
     return pos, ori
 
 
-def collect(trials, targets, stats, pose, final_dist, traces, summary: dict, lane_steps: int) -> dict:
+def collect(trials, targets, stats, pose, final_dist, traces, summary: dict, lane_steps: int, after) -> dict:
     """The run's per-trial numpy arrays (see ``HARNESS_ARRAYS``) plus the controller's summary entries.
 
     Every argument holds the same n trials: the draws, target poses, the rollout's ``Stats``, final
     poses and their distance to the targets, the traces ``(dist, tau, pose, qpos)`` (n, horizon, ...)
-    and the controller's ``summary`` (name → (n,)).
+    the controller's ``summary`` (name → (n,)), and ``after``, each trial's ``arm.Change`` after its last event.
     """
     clash = sorted(set(summary) & set(HARNESS_ARRAYS))
     if clash:
@@ -47,7 +49,8 @@ def collect(trials, targets, stats, pose, final_dist, traces, summary: dict, lan
     pose, target = np.asarray(pose), np.asarray(targets)
     pos_err, ori_err = errors(pose, target)
     reached = st["done_step"] >= 0
-    reason = np.where(reached, Reason.SUCCESS, np.where(st["nan"], Reason.NAN, Reason.BUDGET))
+    reason = np.where(reached, Reason.SUCCESS, np.where(st["nan"], Reason.NAN,
+                                                        np.where(st["held"], Reason.OFF_TARGET, Reason.BUDGET)))
     dist, tau, poses, qpos = traces
     return dict(
         q_start=np.asarray(trials.q_start), q_target=np.asarray(trials.q_target),
@@ -60,6 +63,10 @@ def collect(trials, targets, stats, pose, final_dist, traces, summary: dict, lan
         final_dist=final_dist,
         dist_trace=dist, tau_trace=tau, pose_trace=poses, qpos_trace=qpos,
         lane_steps=np.asarray(lane_steps),  # primitives stepped by all lanes, empty ones included
+        event_at=np.asarray(trials.event_at), explored_after=st["explored_after"],
+        after_link_scale=np.asarray(trials.link_scale) * after.link_scale,
+        after_mass_scale=np.asarray(after.mass_scale), after_joint_offset_rad=np.asarray(after.joint_offset),
+        after_tool=np.asarray(after.tool), after_tool_quat=np.asarray(after.tool_quat),
         **{k: np.asarray(v) for k, v in summary.items()},
     )
 
@@ -91,4 +98,24 @@ def metrics(budget: int, r: dict) -> dict:
         ori_err_deg_max=float(np.rad2deg(np.max(r["ori_err_rad"][ok]))) if ok.any() else None,
         summary={k: float(np.mean(v)) for k, v in r.items() if k not in HARNESS_ARRAYS},
         failures=failures,
+        **({"events": event_metrics(budget, r)} if r["event_at"].shape[-1] else {}),
+    )
+
+
+def event_metrics(budget: int, r: dict) -> dict:
+    """How trials fared after their last event: among those that had not reached their target before
+    it (a trial that holds at primitive s never runs the change at s), the fraction that reached it
+    within the budget, the primitives from the change to success, the exploration it cost."""
+    last = np.max(r["event_at"], axis=-1)
+    before = r["reached"] & (r["done_step"] <= last)
+    changed = ~before
+    ok = r["reached"] & (r["done_step"] <= budget) & changed
+    since = r["done_step"][ok] - last[ok]
+    return dict(
+        trials_changed=int(changed.sum()),
+        reached_before_change=int(before.sum()),
+        success_rate_after_change=float(ok.sum() / changed.sum()) if changed.any() else None,
+        steps_from_change_median=float(np.median(since)) if since.size else None,
+        steps_from_change_p90=float(np.percentile(since, 90)) if since.size else None,
+        explored_after_change_mean=float(np.mean(r["explored_after"][changed])) if changed.any() else None,
     )

@@ -1,7 +1,7 @@
 """The jitted programs of a batched study: per-trial arms, starts, FK targets, chunks of steps.
 
-One step, as data flows: ``decide`` on the pose seen → the primitive on the MJX arm → ``observe``
-→ ``record``. The harness keeps its own bookkeeping (:class:`Stats`) beside the controller's state,
+One step, as data flows: ``decide`` on the pose seen → the primitive on the trial's MJX arm as its
+events leave it (``kmfdq.events``) → ``observe`` → the camera (``kmfdq.camera``) → ``record``. The harness keeps its own bookkeeping (:class:`Stats`) beside the controller's state,
 which it passes through without looking inside; what it needs to know comes back as a
 :class:`~kmfdq.controller.Decision`. Joint angles appear only in the trace (for figures).
 """
@@ -17,8 +17,8 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from kmfdq import arm, dq, primitives
-from kmfdq.config import Primitive
+from kmfdq import arm, camera, dq, events as events_, primitives
+from kmfdq.config import Event, ObservationConfig, Primitive
 from kmfdq.controller import Controller
 from kmfdq.robot import Arm
 
@@ -33,12 +33,23 @@ class Stats(NamedTuple):
     done_step: Array  # primitives spent when the target was reached, −1 if not yet
     done_control_step: Array
     nan: Array  # bool: the simulation or the controller produced a non-finite pose
+    held: Array  # bool: the controller holds (done_step ≥ 0 when the true pose is then within σ)
+    explored_after: Array  # exploratory primitives sent from the trial's last event on
+
+
+class Setup(NamedTuple):
+    """Per-trial inputs of the programs besides the target (leading axis: trials)."""
+
+    var: arm.Variation  # (B, n) each: the trial's drawn arm
+    event_at: Array  # (B, E) int32: the primitive each event happens at
+    obs_key: Array  # (B,) keys of the camera's noise
 
 
 class Carry(NamedTuple):
     data: Any  # mjx.Data
     cstate: Any  # the controller's state: any pytree, never looked into here
-    pose: Array
+    pose: Array  # the true end-effector pose
+    seen: Array  # the pose as the controller saw it (the camera's; ``pose`` without noise)
     stats: Stats
 
 
@@ -62,25 +73,31 @@ def shard(tree, mesh: Mesh):
     return jax.tree.map(lambda x: jax.device_put(x, spec), tree)
 
 
+def nominal_setup(desc: Arm, b: int, dtype=None) -> Setup:
+    """A Setup of ``b`` trials on the nominal arm, without events or camera noise (one-off runs, tests)."""
+    dtype = dtype or jnp.zeros(()).dtype
+    var = arm.Variation(jnp.ones((b, desc.n), dtype), jnp.asarray(np.tile(desc.link_masses, (b, 1)), dtype))
+    return Setup(var, jnp.zeros((b, 0), jnp.int32), jax.random.split(jax.random.key(0), b))
+
+
 def finished(stats: Stats, budget: int) -> Array:
     """Trials with nothing left to do: reached, failed with NaN, or out of control budget."""
-    return (stats.done_step >= 0) | stats.nan | (stats.control_steps >= budget)
+    return stats.held | stats.nan | (stats.control_steps >= budget)
 
 
 class Rollout(NamedTuple):
     """The jitted pieces of a batched study (all functions of arrays; trial or lane axis first).
 
-    ``arms`` is an :class:`arm.Variation` (B, n each): the per-trial MJX models are made from it
-    inside each program. Arrays of all trials are sharded over ``mesh`` in contiguous
+    ``setup`` is a :class:`Setup`: the per-trial MJX models are made from it inside each program. Arrays of all trials are sharded over ``mesh`` in contiguous
     blocks; ``take`` and ``put`` move lanes between those and a lane batch by per-device local
     indices (see ``sweep.run``).
     """
 
     mesh: Mesh
     controller: Controller
-    start: Callable  # (arms, q_start, keys) -> Carry at rest at q_start, fresh controller
-    fk: Callable  # (arms, q) -> end-effector poses: reachable targets, harness only
-    run_chunk: Callable  # (arms, targets, carry, budget) -> (carry, TraceRow (chunk, B, ...), executed)
+    start: Callable  # (setup, q_start, keys) -> Carry at rest at q_start, fresh controller
+    fk: Callable  # (setup, q) -> end-effector poses of the arms after every event: reachable targets, harness only
+    run_chunk: Callable  # (setup, targets, carry, budget) -> (carry, TraceRow (chunk, B, ...), executed)
     take: Callable  # (tree, idx) -> the lanes idx of every leaf (idx beyond a block: a repeated lane)
     put: Callable  # (tree, idx, lanes) -> tree with lanes written back (idx beyond a block: dropped)
     summary: Callable  # controller states (B, ...) -> {name: (B,)}, the controller's report
@@ -88,9 +105,14 @@ class Rollout(NamedTuple):
 
 
 @functools.lru_cache(maxsize=16)
-def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller, chunk: int,
-                 devices: int | None = None) -> Rollout:
+def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller, chunk: int, devices: int | None = None,
+                 events: tuple[Event, ...] = (), obs: ObservationConfig = ObservationConfig(),
+                 sigma: float = 0.0) -> Rollout:
     """The batched rollout of the controller ``ctrl`` on the arm: starts, FK targets, chunks of steps.
+
+    With ``events`` each trial's arm changes at its events' primitives; with a noisy ``obs`` the
+    controller sees the camera's poses, and a trial whose controller holds has reached its target only
+    if its true pose is within ``sigma`` (without noise, holding is reaching).
 
     ``run_chunk`` advances a batch of lanes by up to ``chunk`` primitives and stops early once all
     of them have finished; a trial stops (frozen, zero torque, its controller state as it was)
@@ -100,57 +122,80 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller, chunk: int,
     repeated runs of one config reuse the compiled code; the budget is a run-time argument.
     """
     _, base = arm.build(desc)
+    dtype = base.body_pos.dtype
     one = jnp.ones((1, desc.n))
     _, in_axes = arm.instances(base, desc, arm.Variation(one, one))
     mesh = trial_mesh(devices)
     local = functools.partial(jax.shard_map, mesh=mesh, check_vma=False)
 
-    def models(arms):
-        return arm.instances(base, desc, arms)[0]
+    def models(setup):
+        """The trials' models for a whole chunk (None with events: each step makes its own)."""
+        return None if events else arm.instances(base, desc, setup.var)[0]
 
-    def start_one(model, q, key):
-        data = arm.reset(model, q)
+    def model_at(s: Setup, step):
+        """One trial's model at primitive ``step``, its events up to then applied."""
+        change = events_.change_at(events, desc.n, s.event_at, step, dtype)
+        return arm.instance(base, desc, s.var.link_scale, s.var.link_masses, change)
+
+    model_axes = None if events else in_axes
+
+    def look(s: Setup, pose, i):
+        """The pose the controller sees after primitive i − 1 (i = 0: at the start)."""
+        return camera.seen(obs, pose, jax.random.fold_in(s.obs_key, i))
+
+    def start_one(s: Setup, q, key):
+        data = arm.reset(model_at(s, jnp.zeros((), jnp.int32)), q)
         pose = arm.observe(data)
-        zero = jnp.zeros((), jnp.int32)
-        stats = Stats(zero, zero, zero - 1, zero - 1, jnp.zeros((), bool))
-        return Carry(data, ctrl.init(key, pose), pose, stats)
+        seen = look(s, pose, 0)
+        zero, no = jnp.zeros((), jnp.int32), jnp.zeros((), bool)
+        stats = Stats(zero, zero, zero - 1, zero - 1, no, no, zero)
+        return Carry(data, ctrl.init(key, seen), pose, seen, stats)
 
-    def step_one(model, target, c: Carry, budget):
-        tau, decided, decision = ctrl.decide(c.cstate, c.pose, target)
+    def step_one(model, s: Setup, target, c: Carry, budget):
         st = c.stats
-        reached = decision.done & (st.done_step < 0)
+        if events:
+            model = model_at(s, st.steps)
+        tau, decided, decision = ctrl.decide(c.cstate, c.seen, target)
+        held = decision.done
+        reached = held if not obs.noisy else held & (dq.dist(c.pose, target) < sigma)
+        reached = reached & (st.done_step < 0)
         st = st._replace(done_step=jnp.where(reached, st.steps, st.done_step),
-                         done_control_step=jnp.where(reached, st.control_steps, st.done_control_step))
-        active = ~decision.done & ~st.nan & (st.control_steps < budget)
+                         done_control_step=jnp.where(reached, st.control_steps, st.done_control_step),
+                         held=st.held | held)
+        active = ~held & ~st.nan & (st.control_steps < budget)
         data = primitives.execute(model, c.data, tau, prim, desc.timestep)
         pose = arm.observe(data)
+        seen = look(s, pose, st.steps + 1)
         ok = jnp.all(jnp.isfinite(pose))
-        recorded = ctrl.record(decided, c.pose, tau, pose)
+        recorded = ctrl.record(decided, c.seen, tau, seen)
+        after = st.steps >= events_.last_at(s.event_at)
         st = st._replace(
             steps=st.steps + active,
             control_steps=st.control_steps + (active & ~decision.exploring),
             nan=st.nan | (active & ~ok),
+            explored_after=st.explored_after + (active & decision.exploring & after),
         )
         keep = active & ok
         # A frozen trial keeps its arm, pose and controller state: deciding again on the same
         # state and pose gives the same decision, whatever its neighbours in the batch do.
-        out = jax.tree.map(lambda n, o: jnp.where(keep, n, o), Carry(data, recorded, pose, st),
-                           Carry(c.data, c.cstate, c.pose, st))
+        out = jax.tree.map(lambda n, o: jnp.where(keep, n, o), Carry(data, recorded, pose, seen, st),
+                           Carry(c.data, c.cstate, c.pose, c.seen, st))
         return out, TraceRow(dq.dist(c.pose, target), jnp.where(active, tau, 0), out.pose, out.data.qpos)
 
     def frozen(target, c: Carry) -> TraceRow:
         """The trace row of a trial that does not move."""
         return TraceRow(dq.dist(c.pose, target), jnp.zeros_like(c.data.ctrl), c.pose, c.data.qpos)
 
-    def start(arms, q, keys):
-        return jax.vmap(start_one, in_axes=(in_axes, 0, 0))(models(arms), q, keys)
+    def start(setup, q, keys):
+        return jax.vmap(start_one)(setup, q, keys)
 
-    def fk(arms, q):
-        return jax.vmap(arm.fk, in_axes=(in_axes, 0))(models(arms), q)
+    def fk(setup, q):
+        final = lambda s, q: arm.fk(model_at(s, jnp.asarray(events_.NEVER, jnp.int32)), q)
+        return jax.vmap(final)(setup, q)
 
-    def chunk_local(arms, targets, carry, budget):
-        step = jax.vmap(step_one, in_axes=(in_axes, 0, 0, None))
-        ms = models(arms)
+    def chunk_local(setup, targets, carry, budget):
+        step = jax.vmap(step_one, in_axes=(model_axes, 0, 0, 0, None))
+        ms = models(setup)
         rows = jax.vmap(frozen)(targets, carry)
         buf = jax.tree.map(lambda r: jnp.zeros((chunk,) + r.shape, r.dtype), rows)
 
@@ -160,7 +205,7 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller, chunk: int,
 
         def body(s):
             i, c, buf = s
-            c, row = step(ms, targets, c, budget)
+            c, row = step(ms, setup, targets, c, budget)
             return i + 1, c, jax.tree.map(lambda b, r: b.at[i].set(r), buf, row)
 
         i, carry, buf = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), carry, buf))
@@ -169,9 +214,9 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller, chunk: int,
         fill = lambda b, r: jnp.where(after.reshape((chunk,) + (1,) * r.ndim), r[None], b)
         return carry, jax.tree.map(fill, buf, rows), i[None]
 
-    def run_chunk(arms, targets, carry, budget):
+    def run_chunk(setup, targets, carry, budget):
         return local(chunk_local, in_specs=(P("trials"), P("trials"), P("trials"), P()),
-                     out_specs=(P("trials"), P(None, "trials"), P("trials")))(arms, targets, carry, budget)
+                     out_specs=(P("trials"), P(None, "trials"), P("trials")))(setup, targets, carry, budget)
 
     def take(tree, idx):
         return local(lambda t, i: jax.tree.map(lambda x: x.at[i].get(mode="clip"), t),

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from kmfdq import arm, checkpoint, dq, registry, results, rollout, trials
+from kmfdq import arm, checkpoint, dq, events, registry, results, rollout, trials
 from kmfdq.config import SweepConfig
 from kmfdq.controller import Controller
 from kmfdq.rollout import TraceRow
@@ -29,6 +29,13 @@ from kmfdq.rollout import TraceRow
 def horizon(cfg: SweepConfig, controller: Controller) -> int:
     """The most primitives a trial can send: its control budget plus every exploration."""
     return cfg.trials.budget + controller.explore_max
+
+
+def programs(cfg: SweepConfig, controller: Controller) -> rollout.Rollout:
+    """The jitted programs of a study of ``controller`` (cached: studies alike in these settings share them)."""
+    sigma = cfg.controller.sigma if cfg.observation.noisy else 0.0  # the judge of a noisy camera's holds
+    return rollout.make_rollout(cfg.arm, cfg.primitive, controller, cfg.run.chunk, events=cfg.events,
+                                obs=cfg.observation, sigma=sigma)
 
 
 def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None = None,
@@ -47,16 +54,16 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
     """
     ctrl = controller or registry.build("kmfdq", cfg)
     n, budget, h, chunk = cfg.trials.n, cfg.trials.budget, horizon(cfg, ctrl), cfg.run.chunk
-    ro = rollout.make_rollout(cfg.arm, cfg.primitive, ctrl, chunk)
+    ro = programs(cfg, ctrl)
     ndev = ro.mesh.devices.size
     block = math.ceil(n / ndev)  # trials per device; trial i sits on device i // block
     width = cfg.run.lanes  # per device
     draws = trials.sample(cfg, first + jnp.arange(block * ndev))
-    arms = arm.Variation(draws.link_scale, draws.link_masses)
+    setup = rollout.Setup(arm.Variation(draws.link_scale, draws.link_masses), draws.event_at, draws.obs_key)
     # FK on one device, then shard: a trial's target pose does not depend on the device count
-    targets = ro.fk(arms, draws.q_target)
-    draws, arms, targets = rollout.shard((draws, arms, targets), ro.mesh)
-    carry = ro.start(arms, draws.q_start, draws.key)
+    targets = ro.fk(setup, draws.q_target)
+    draws, setup, targets = rollout.shard((draws, setup, targets), ro.mesh)
+    carry = ro.start(setup, draws.q_start, draws.key)
     real = np.arange(block * ndev) < n  # the rest pads the last block and never runs
     host = Traces(n, h, block, carry)
     ran = []  # primitives each batch's loop ran, per device (kept on device: no sync per batch)
@@ -74,7 +81,7 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
             saver.maybe_save(t, carry, host, lane_steps)
         for idx in lane_batches(~fin.reshape(ndev, block), width):
             lane_idx = rollout.shard(jnp.asarray(idx.reshape(-1)), ro.mesh)
-            lane_carry, trace, steps = ro.run_chunk(*ro.take((arms, targets, carry), lane_idx), budget)
+            lane_carry, trace, steps = ro.run_chunk(*ro.take((setup, targets, carry), lane_idx), budget)
             carry = ro.put(carry, lane_idx, lane_carry)
             host.add(t, idx, trace)
             ran.append(steps)
@@ -84,8 +91,11 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
     first_n = lambda tree: jax.tree.map(lambda x: np.asarray(x)[:n], tree)
     pose, target = first_n(carry.pose), first_n(targets)
     final_dist = np.asarray(dq.dist(pose, target))
-    return results.collect(first_n(draws._replace(key=None)), target, first_n(carry.stats), pose, final_dist,
-                           host.fill(final_dist), first_n(ro.summary(carry.cstate)), lane_steps())
+    after = jax.vmap(lambda at: events.change_at(cfg.events, cfg.arm.n, at, events.NEVER, pose.dtype))(
+        jnp.asarray(np.asarray(draws.event_at)[:n]))
+    return results.collect(first_n(draws._replace(key=None, obs_key=None)), target, first_n(carry.stats), pose,
+                           final_dist, host.fill(final_dist), first_n(ro.summary(carry.cstate)), lane_steps(),
+                           jax.tree.map(np.asarray, after))
 
 
 def lane_batches(running: np.ndarray, width: int) -> list[np.ndarray]:

@@ -12,6 +12,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from kmfdq import events
 from kmfdq.config import SweepConfig
 
 Array = jnp.ndarray
@@ -25,10 +26,12 @@ class Trials(NamedTuple):
     link_scale: Array  # (B, n) factor on each link's DH lengths
     link_masses: Array  # (B, n)
     key: Array  # (B,) controller keys
+    event_at: Array  # (B, E) int32 the primitive each event happens at
+    obs_key: Array  # (B,) keys of the camera's noise
 
 
 def sample(cfg: SweepConfig, indices: Array, dtype=None) -> Trials:
-    """Starts, targets, arm variations and controller keys of trials ``indices``.
+    """Starts, targets, arm variations, controller keys, event primitives and camera keys of trials ``indices``.
 
     Starts and targets lie within the trials' bounds (by default the arm's joint ranges); a target
     offset from the start is clipped to the joint ranges when the arm enforces them.
@@ -41,7 +44,10 @@ def sample(cfg: SweepConfig, indices: Array, dtype=None) -> Trials:
     deg = lambda v: jnp.deg2rad(jnp.asarray(v, dtype))
 
     def one(i):
-        ks = jax.random.split(jax.random.fold_in(seed_key, i), 5)
+        trial_key = jax.random.fold_in(seed_key, i)
+        ks = jax.random.split(trial_key, 5)
+        # events and the camera draw from keys of their own, so that adding them changes no other draw
+        ke, ko = jax.random.split(jax.random.fold_in(trial_key, 1))
         q0 = jax.random.uniform(ks[0], (n,), dtype, deg(b["start_low_deg"]), deg(b["start_high_deg"]))
         if t.target_offset_deg is None:
             q1 = jax.random.uniform(ks[1], (n,), dtype, deg(b["target_low_deg"]), deg(b["target_high_deg"]))
@@ -54,6 +60,6 @@ def sample(cfg: SweepConfig, indices: Array, dtype=None) -> Trials:
         spread = lambda k, s: 1 + s * jax.random.uniform(k, (n,), dtype, -1, 1)
         scale = spread(ks[2], a.link_length_spread)
         masses = jnp.asarray(a.link_masses, dtype) * spread(ks[3], a.link_mass_spread)
-        return Trials(q0, q1, scale, masses, ks[4])
+        return Trials(q0, q1, scale, masses, ks[4], events.draw_at(cfg.events, ke), ko)
 
     return jax.vmap(one)(indices)

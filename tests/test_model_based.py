@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from kmfdq import arm, config, registry, rollout, study
+from kmfdq import arm, config, registry, rollout, study, sweep
 from kmfdq import model_based as mb
 from kmfdq.config import SweepConfig
 
@@ -39,8 +39,8 @@ def step():
     """init, then one control step (decide, the primitive on the MJX arm, record) of the eight trials."""
     dtype = ambient_dtype()
     ctrl = registry.build("model_based", CFG)
-    ro = rollout.make_rollout(CFG.arm, CFG.primitive, ctrl, CFG.run.chunk)  # as sweep.run makes it
-    arms = arm.Variation(jnp.ones((8, 3), dtype), jnp.asarray(np.tile(CFG.arm.link_masses, (8, 1)), dtype))
+    ro = sweep.programs(CFG, ctrl)  # sweep.run's
+    arms = rollout.nominal_setup(CFG.arm, 8, dtype)
     arms, q, goal = rollout.shard((arms, jnp.asarray(Q, dtype), jnp.asarray(GOAL, dtype)), ro.mesh)
     keys = rollout.shard(jax.random.split(jax.random.key(0), 8), ro.mesh)
     start = ro.start(arms, q, keys)
