@@ -34,6 +34,7 @@ controller:
   reexplore_max: 40
   surprise_ratio: 2.0         # re-explore when dist(anticipated, achieved) > ratio·|anticipated| (reference: 0.5)
   surprise_min: 0.005         # ... and > this
+  forget: surprise            # after a surprise, older entries are neighbours only when too few newer ones exist (none: never; README)
   regression:
     max_iter: 100
     tol: null                 # null: 4·eps of the dtype (the objective's round-off level)

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 
 from kmfdq import dq
 from kmfdq.config import BroydenConfig, ControllerConfig
-from kmfdq.controller import Controller, Decision, limits, ridge_solve, subgoal
+from kmfdq.controller import Controller, Decision, hold, limits, ridge_solve, subgoal
 from kmfdq.regression import tangent
 
 Array = jnp.ndarray
@@ -32,8 +32,10 @@ class State(NamedTuple):
     sby: Array  # (n, 6) Σ b Δyᵀ
     explore_left: Array  # () int32
     exploring: Array  # () bool, the last decided primitive was exploratory
-    done: Array  # () bool, dist(pose, target) < σ was seen: hold
+    done: Array  # () bool, the hold rule (``controller.hold``) holds
     key: Array
+    within: Array  # () int32, looks in a row within σ
+    looking: Array  # () bool, the last primitive was a look (zero torque)
 
 
 def secant_update(jac: Array, b: Array, dy: Array) -> Array:
@@ -59,20 +61,21 @@ def broyden(cfg: ControllerConfig, bcfg: BroydenConfig, n_joints: int, tau_max) 
         return State(
             jac=jnp.zeros((6, n_joints), dtype), sbb=jnp.zeros((n_joints, n_joints), dtype),
             sby=jnp.zeros((n_joints, 6), dtype), explore_left=jnp.asarray(cfg.initial_explore, jnp.int32),
-            exploring=jnp.zeros((), bool), done=jnp.zeros((), bool), key=key)
+            exploring=jnp.zeros((), bool), done=jnp.zeros((), bool), key=key,
+            within=jnp.zeros((), jnp.int32), looking=jnp.zeros((), bool))
 
     def decide(state: State, pose: Array, target: Array) -> tuple[Array, State, Decision]:
         dtype = pose.dtype
-        done = state.done | (dq.dist(pose, target) < cfg.sigma)
+        done, within, look = hold(state.done, state.within, pose, target, cfg.sigma, cfg.confirm)
         key, sub = jax.random.split(state.key)
         explore_tau = jax.random.uniform(sub, (n_joints,), dtype, -1, 1) * jnp.asarray(explore, dtype)
         y = tangent(dq.rel(pose, subgoal(pose, target, cfg.step_cap, cfg.final_cap)))
         lim = jnp.asarray(limit, dtype)
         control_tau = jnp.clip(damped_step(state.jac, y, bcfg.damping), -lim, lim)
-        exploring = (state.explore_left > 0) & ~done
-        tau = jnp.where(done, 0, jnp.where(exploring, explore_tau, control_tau)).astype(dtype)
+        exploring = (state.explore_left > 0) & ~done & ~look
+        tau = jnp.where(done | look, 0, jnp.where(exploring, explore_tau, control_tau)).astype(dtype)
         new = state._replace(explore_left=state.explore_left - exploring.astype(jnp.int32),
-                             exploring=exploring, done=done, key=key)
+                             exploring=exploring, done=done, key=key, within=within, looking=look)
         return tau, new, Decision(done=done, exploring=exploring)
 
     def record(state: State, pose_before: Array, tau: Array, pose_after: Array) -> State:
@@ -85,7 +88,7 @@ def broyden(cfg: ControllerConfig, bcfg: BroydenConfig, n_joints: int, tau_max) 
                         secant_update(state.jac, tau, dy))
         recorded = state._replace(
             jac=jac, sbb=jnp.where(state.exploring, sbb, state.sbb), sby=jnp.where(state.exploring, sby, state.sby))
-        return jax.tree.map(lambda new, old: jnp.where(state.done, old, new), recorded, state)
+        return jax.tree.map(lambda new, old: jnp.where(state.done | state.looking, old, new), recorded, state)
 
     def summary(state: State) -> dict[str, Array]:
         """The condition number of the final Ĵ (large: the estimate lost a direction)."""
@@ -93,6 +96,6 @@ def broyden(cfg: ControllerConfig, bcfg: BroydenConfig, n_joints: int, tau_max) 
         return {"jacobian_cond": s[0] / jnp.maximum(s[-1], jnp.finfo(s.dtype).tiny)}
 
     def retarget(state: State) -> State:
-        return state._replace(done=jnp.zeros_like(state.done))
+        return state._replace(done=jnp.zeros_like(state.done), within=jnp.zeros_like(state.within))
 
     return Controller(init, decide, record, summary, retarget, explore_max=cfg.initial_explore)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import types
 import typing
 from pathlib import Path
@@ -64,6 +65,7 @@ class ControllerConfig:
 
     k: int | None = None  # None: n + 1 for an n-joint arm
     sigma: float = 0.01
+    confirm: int = 1  # hold after this many looks in a row within σ (a look: zero torque); >1 for a noisy camera
     step_cap: float = 0.1
     final_cap: float = 0.03
     memory: int = 256
@@ -73,7 +75,7 @@ class ControllerConfig:
     reexplore_max: int = 40
     surprise_ratio: float = 2.0
     surprise_min: float = 0.005
-    forget: str = "none"  # "surprise": after a surprise, older entries are neighbours only when fresh ones run short
+    forget: str = "surprise"  # after a surprise, older entries are neighbours only when fresh ones run short; "none": never
     regression: RegressionConfig = RegressionConfig()
 
     def for_joints(self, n: int) -> "ControllerConfig":
@@ -86,6 +88,7 @@ class ControllerConfig:
         _check(self.k is None or self.k >= 1, f"{key}.k", "k ≥ 1 nearest neighbours, or null for n + 1")
         _check(self.memory >= 1, f"{key}.memory", "a memory size ≥ 1")
         _check(self.sigma > 0, f"{key}.sigma", "a termination accuracy σ > 0")
+        _check(self.confirm >= 1, f"{key}.confirm", "≥ 1 looks within σ before holding")
         _check(self.step_cap > 0, f"{key}.step_cap", "a ScLERP step cap > 0")
         _check(0 <= self.final_cap <= self.step_cap, f"{key}.final_cap", "a last-step cap in [0, step_cap]")
         _check(self.initial_explore is None or self.initial_explore >= 0, f"{key}.initial_explore",
@@ -321,6 +324,58 @@ class CompareConfig(SweepConfig):
     def study(self) -> SweepConfig:
         """The study of one controller: this config without the controller list."""
         return SweepConfig(**{f.name: getattr(self, f.name) for f in dataclasses.fields(SweepConfig)})
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """One scenario of an adaptation study: the events and camera its studies run with, and settings of
+    its own (``KEY=VALUE`` with a dotted key, as ``--set`` takes them)."""
+
+    name: str
+    events: tuple[Event, ...] = ()
+    observation: ObservationConfig = ObservationConfig()
+    set: tuple[str, ...] = ()
+
+
+@dataclasses.dataclass(frozen=True)
+class AdaptationConfig(CompareConfig):
+    """An adaptation study (``configs/adaptation.yaml``): every scenario × every listed controller, each
+    a study of this config with the scenario's events and camera, on identical trials."""
+
+    scenarios: tuple[Scenario, ...] = ()
+
+    def validate(self, key: str = "") -> None:
+        super().validate(key)
+        _check(not self.events and not self.observation.noisy, _join(key, "events"),
+               "no events or camera noise at the top level of an adaptation config: give them per scenario")
+        k = _join(key, "scenarios")
+        _check(len(self.scenarios) >= 1, k, "at least one scenario")
+        names = [sc.name for sc in self.scenarios]
+        for i, sc in enumerate(self.scenarios):
+            _check(re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]*", sc.name) is not None, f"{k}[{i}].name",
+                   f"a name of letters, digits, '.', '-' and '_' (a directory name), got {sc.name!r}")
+            _check(names.count(sc.name) == 1, f"{k}[{i}].name", f"a name used once, got {sc.name!r} twice")
+            for j, e in enumerate(sc.events):
+                e.validate(f"{k}[{i}].events[{j}]", self.arm.n)
+            sc.observation.validate(f"{k}[{i}].observation")
+            try:
+                self.study(sc)
+            except ConfigError as e:
+                raise ConfigError(f"{k}[{i}].set: {e}") from None
+
+    def study(self, scenario: Scenario | None = None) -> SweepConfig:
+        """The study of one controller in ``scenario`` (none: this config without its lists)."""
+        base = super().study()
+        if scenario is None:
+            return base
+        base = dataclasses.replace(base, events=scenario.events, observation=scenario.observation)
+        if not scenario.set:
+            return base
+        from kmfdq import grid  # (grid builds on this module)
+
+        overrides, axes = grid.parse_sets(list(scenario.set))
+        _check(not axes, ", ".join(axes), "one value per setting (a scenario is not a grid)")
+        return from_dict(SweepConfig, grid.with_overrides(to_dict(base), overrides))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -50,8 +50,11 @@ class State(NamedTuple):
     exploring: Array  # () bool, the last decided primitive was exploratory
     anticipated: Array  # (8,) the model's predicted displacement lc(Ψ, w) of the last primitive
     residual: Array  # () DQreg residual of the last control step
-    done: Array  # () bool, dist(pose, target) < σ was seen: hold
+    done: Array  # () bool, dist(pose, target) < σ was seen ``confirm`` times in a row: hold
     key: Array
+    within: Array  # () int32, looks in a row within σ of the target (this one included)
+    looking: Array  # () bool, the last primitive was a look: zero torque, to see the pose again
+    fresh_from: Array  # () int32, entries written before this one are stale (``forget: surprise``)
 
 
 S = TypeVar("S")  # a controller's state: any pytree
@@ -83,6 +86,24 @@ class Controller(NamedTuple, Generic[S]):
     explore_max: int = 0
 
 
+class Hold(NamedTuple):
+    """The hold rule's answer for one look (:func:`hold`)."""
+
+    done: Array  # () bool: hold from now on
+    within: Array  # () int32: looks in a row within σ, this one included
+    look: Array  # () bool: within σ, not yet confirmed: send zero torque and look again
+
+
+def hold(done: Array, within: Array, pose: Array, target: Array, sigma: float, confirm: int) -> Hold:
+    """The controllers' hold rule: hold after ``confirm`` looks in a row within σ of the target (1: the
+    paper's rule, hold at the first). A noisy camera sees poses within σ that are not: a second look
+    from the same place, with fresh noise, rejects most of them."""
+    near = dq.dist(pose, target) < sigma
+    within = jnp.where(near, within + 1, 0)
+    held = done | (within >= confirm)
+    return Hold(held, within, near & ~held)
+
+
 def subgoal(pose: Array, target: Array, step_cap: float, final_cap: float = 0.0) -> Array:
     """The intermediate target: ScLERP from pose toward target (eq. 8), at most ``step_cap`` away.
 
@@ -96,11 +117,23 @@ def subgoal(pose: Array, target: Array, step_cap: float, final_cap: float = 0.0)
     return dq.sclerp(pose, target, t)
 
 
-def nearest(memory: Memory, pose: Array, k: int) -> Array:
-    """Indices of the k entries whose start pose is nearest (DQdist) to ``pose``."""
+STALE = 1e3
+"""Added to a stale entry's distance (DQdist is a few units at most): stale entries rank after every fresh one."""
+
+
+def written_at(memory: Memory) -> Array:
+    """The write index (0, 1, …) of the entry in each slot of the ring (M,); slots never written: < 0."""
     m = memory.start.shape[0]
-    valid = jnp.arange(m) < memory.count
-    d = jnp.where(valid, dq.dist(memory.start, pose), jnp.inf)
+    j = jnp.arange(m)
+    return j + m * jnp.floor_divide(memory.count - 1 - j, m)
+
+
+def nearest(memory: Memory, pose: Array, k: int, fresh_from: Array | int = 0) -> Array:
+    """Indices of the k entries whose start pose is nearest (DQdist) to ``pose``; entries written before
+    ``fresh_from`` are stale: chosen only when fewer than k fresh ones exist."""
+    at = written_at(memory)
+    d = jnp.where(at >= 0, dq.dist(memory.start, pose), jnp.inf)
+    d = jnp.where(at < fresh_from, d + STALE, d)
     return jax.lax.top_k(-d, k)[1]
 
 
@@ -194,30 +227,35 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
             residual=jnp.zeros((), dtype),
             done=jnp.zeros((), bool),
             key=key,
+            within=jnp.zeros((), jnp.int32),
+            looking=jnp.zeros((), bool),
+            fresh_from=jnp.zeros((), jnp.int32),
         )
 
     def decide(state: State, pose: Array, target: Array) -> tuple[Array, State, Decision]:
         """One step of Fig. 1: hold, explore, or regress the k nearest observations (eqs. 20–23)."""
         dtype = pose.dtype
-        done = state.done | (dq.dist(pose, target) < cfg.sigma)
+        done, within, look = hold(state.done, state.within, pose, target, cfg.sigma, cfg.confirm)
         key, sub = jax.random.split(state.key)
         explore_tau = jax.random.uniform(sub, (n_joints,), dtype, -1, 1) * jnp.asarray(explore, dtype)
 
         # Control: desired displacement to the sub-goal, fitted on the k nearest observations.
         desired = dq.rel(pose, subgoal(pose, target, cfg.step_cap, cfg.final_cap))
-        idx = nearest(state.memory, pose, k)
+        idx = nearest(state.memory, pose, k, state.fresh_from)
         fit = fit_local(desired, state.memory.disp[idx], state.memory.prim[idx].T,
                         jnp.asarray(limit, dtype))  # eqs. 20–21
 
-        exploring = (state.explore_left > 0) & ~done
-        tau = jnp.where(done, 0, jnp.where(exploring, explore_tau, fit.tau)).astype(dtype)
+        exploring = (state.explore_left > 0) & ~done & ~look
+        tau = jnp.where(done | look, 0, jnp.where(exploring, explore_tau, fit.tau)).astype(dtype)
         new = state._replace(
             explore_left=state.explore_left - exploring.astype(jnp.int32),
             exploring=exploring,
             anticipated=jnp.where(exploring, dq.identity(dtype=dtype), fit.anticipated.astype(dtype)),
-            residual=jnp.where(exploring | done, state.residual, fit.residual.astype(dtype)),
+            residual=jnp.where(exploring | done | look, state.residual, fit.residual.astype(dtype)),
             done=done,
             key=key,
+            within=within,
+            looking=look,
         )
         return tau, new, Decision(done=done, exploring=exploring)
 
@@ -242,8 +280,10 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
             explore_left=state.explore_left + grant,
             reexplored=state.reexplored + grant,
         )
-        # A held (done) trial keeps its state frozen.
-        return jax.tree.map(lambda new, old: jnp.where(state.done, old, new), recorded, state)
+        if cfg.forget == "surprise":  # what the model was built on may be out of date: prefer what follows
+            recorded = recorded._replace(fresh_from=jnp.where(surprised, mem.count, state.fresh_from))
+        # A held (done) trial keeps its state frozen; a look teaches nothing.
+        return jax.tree.map(lambda new, old: jnp.where(state.done | state.looking, old, new), recorded, state)
 
     def summary(state: State) -> dict[str, Array]:
         """The last control step's regression residual and the re-explorations granted."""
@@ -251,7 +291,8 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
 
     def retarget(state: State) -> State:
         """A new target: stop holding, and grant the re-exploration allowance afresh."""
-        return state._replace(done=jnp.zeros_like(state.done), reexplored=jnp.zeros_like(state.reexplored))
+        return state._replace(done=jnp.zeros_like(state.done), reexplored=jnp.zeros_like(state.reexplored),
+                              within=jnp.zeros_like(state.within))
 
     return Controller(init, decide, record, summary, retarget,
                       explore_max=cfg.initial_explore + cfg.reexplore_max)

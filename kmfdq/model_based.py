@@ -27,7 +27,7 @@ from kmfdq.sim import mjx
 
 from kmfdq import arm, dq, primitives
 from kmfdq.config import ControllerConfig, ModelBasedConfig, Primitive
-from kmfdq.controller import Controller, Decision
+from kmfdq.controller import Controller, Decision, hold
 from kmfdq.regression import tangent
 from kmfdq.robot import Arm
 
@@ -43,7 +43,8 @@ class State(NamedTuple):
     goal: Array  # (n,) IK of the target, a start for the next goal IK
     residual: Array  # () DQdist(FK(q̂), pose) of the last pose estimate (large: the model is wrong)
     goal_residual: Array  # () DQdist(FK(goal), target)
-    done: Array  # () bool, dist(pose, target) < σ was seen: hold
+    done: Array  # () bool, the hold rule (``controller.hold``) holds
+    within: Array  # () int32, looks in a row within σ
 
 
 def wrap(a: Array) -> Array:
@@ -156,11 +157,12 @@ def model_based(cfg: ControllerConfig, mb: ModelBasedConfig, nominal: Arm, prim:
         """Multi-start IK of the first pose."""
         del key  # the IK starts are fixed
         q, res = ik_best(fk, pose, seeds(mb.ik_starts, n, pose.dtype), mb.ik_iters)
-        return State(q=q, goal=q, residual=res, goal_residual=jnp.zeros_like(res), done=jnp.zeros((), bool))
+        return State(q=q, goal=q, residual=res, goal_residual=jnp.zeros_like(res), done=jnp.zeros((), bool),
+                     within=jnp.zeros((), jnp.int32))
 
     def decide(state: State, pose: Array, target: Array) -> tuple[Array, State, Decision]:
         """Estimate q̂, solve the goal, send the square wave toward it (zero torque once done)."""
-        done = state.done | (dq.dist(pose, target) < cfg.sigma)
+        done, within, look = hold(state.done, state.within, pose, target, cfg.sigma, cfg.confirm)
         # One batch of IK solves: the pose from its prediction, the target from many starts.
         starts = jnp.concatenate([state.q[None], state.goal[None], seeds(mb.ik_starts, n, pose.dtype)])
         poses = jnp.concatenate([pose[None], jnp.broadcast_to(target, (len(starts) - 1, 8))])
@@ -173,9 +175,10 @@ def model_based(cfg: ControllerConfig, mb: ModelBasedConfig, nominal: Arm, prim:
         tau, alpha = jax.lax.fori_loop(0, mb.shoot, lambda _, p: shoot(q, full, inertia, p),
                                        plan(inertia, full, duration, jnp.asarray(limit, q.dtype)))
         step = alpha * full
-        ok = jnp.all(jnp.isfinite(tau)) & ~done
+        ok = jnp.all(jnp.isfinite(tau)) & ~done & ~look  # a look: zero torque, the arm stays
         tau = jnp.where(ok, tau, 0).astype(pose.dtype)
-        new = State(q=wrap(q + jnp.where(ok, step, 0)), goal=goal, residual=res, goal_residual=goal_res, done=done)
+        new = State(q=wrap(q + jnp.where(ok, step, 0)), goal=goal, residual=res, goal_residual=goal_res, done=done,
+                    within=within)
         # A held (done) trial keeps its state frozen.
         new = jax.tree.map(lambda n, o: jnp.where(state.done, o, n), new, state)
         return tau, new, Decision(done=done, exploring=jnp.zeros((), bool))
@@ -190,6 +193,6 @@ def model_based(cfg: ControllerConfig, mb: ModelBasedConfig, nominal: Arm, prim:
 
     def retarget(state: State) -> State:
         """A new target: stop holding (the goal IK is multi-started every step anyway)."""
-        return state._replace(done=jnp.zeros_like(state.done))
+        return state._replace(done=jnp.zeros_like(state.done), within=jnp.zeros_like(state.within))
 
     return Controller(init, decide, record, summary, retarget, explore_max=0)

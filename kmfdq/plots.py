@@ -57,6 +57,35 @@ def compare_curves(budget: int, runs: dict[str, dict], path: Path) -> None:
     _save(fig, path)
 
 
+def adaptation_curves(cfg, runs: dict[str, dict[str, dict]], path: Path) -> None:
+    """Per scenario: the true distance to target before each primitive, median and quartiles over
+    trials per controller, with the scenario's events marked (a band where ``at`` is drawn)."""
+    names = list(runs)
+    cols = min(3, len(names))
+    rows = -(-len(names) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 3.8 * rows), squeeze=False)
+    scenarios = {sc.name: sc for sc in cfg.scenarios}
+    for ax, name in zip(axes.flat, names):
+        for ctrl, r in runs[name].items():
+            d = r["dist_trace"]
+            x = np.arange(d.shape[1])
+            q1, med, q3 = np.percentile(d, [25, 50, 75], axis=0)
+            line, = ax.semilogy(x, med, label=ctrl)
+            ax.fill_between(x, q1, q3, color=line.get_color(), alpha=0.15, lw=0)
+        for e in scenarios[name].events:
+            lo, hi = e.at_range
+            if lo == hi:
+                ax.axvline(lo, color="k", ls="--", lw=1)
+            else:
+                ax.axvspan(lo, hi, color="k", alpha=0.1)
+        ax.axhline(cfg.controller.sigma, color="k", ls=":", lw=1)
+        ax.set(title=name, xlabel="primitive", ylabel="DQdist to target (true pose)")
+        ax.legend(loc="upper right", fontsize=8)
+    for ax in list(axes.flat)[len(names):]:
+        ax.set_visible(False)
+    _save(fig, path)
+
+
 def grid_figure(rows: dict[str, dict], path: Path) -> None:
     """Success rate and median primitives against each swept setting (one column per setting; cells
     that share a value of it are drawn side by side)."""

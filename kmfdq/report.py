@@ -76,3 +76,24 @@ def grid_table(rows: dict[str, dict]) -> str:
             f"{_fmt(m['pos_err_mm_median'], '.2f')} mm, {_fmt(m['ori_err_deg_median'], '.2f')}°",
             _fmt(m["summary"].get("reexplored"), ".1f"), _fmt(m["wall_s"], ".1f"))) + " |")
     return "\n".join(lines)
+
+
+def adaptation_table(metrics: dict[str, dict[str, dict]]) -> str:
+    """A markdown table, one row per scenario × controller (``adaptation.json``)."""
+    head = ("scenario", "controller", "success", "after the change", "primitives from the change",
+            "re-explorations after", "steps median / p90", "median error", "failures")
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for scenario, by in metrics.items():
+        for name, m in by.items():
+            ev = m.get("events")
+            after = "—" if ev is None else (
+                f"{_fmt(ev['success_rate_after_change'] and 100 * ev['success_rate_after_change'], '.0f')} % "
+                f"of {ev['trials_changed']}")
+            since = "—" if ev is None else f"{_fmt(ev['steps_from_change_median'], 'g')} / {_fmt(ev['steps_from_change_p90'], '.1f')}"
+            lines.append("| " + " | ".join((
+                scenario, name, _fmt(100 * m["success_rate"], ".0f") + " %", after, since,
+                "—" if ev is None else _fmt(ev["explored_after_change_mean"], ".1f"),
+                f"{_fmt(m['steps_median'], 'g')} / {_fmt(m['steps_p90'], '.1f')}",
+                f"{_fmt(m['pos_err_mm_median'], '.2f')} mm, {_fmt(m['ori_err_deg_median'], '.2f')}°",
+                ", ".join(f"{k} {v}" for k, v in m["failures"].items() if v) or "—")) + " |")
+    return "\n".join(lines)

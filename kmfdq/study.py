@@ -6,7 +6,8 @@
 
 ``run`` takes a config (a path, a dict or a :class:`~kmfdq.config.SweepConfig`) and a controller
 (a name of ``config.CONTROLLERS``, any :class:`~kmfdq.controller.Controller`, or None for
-KMF-DQ). ``compare`` runs several controllers on identical trials. The CLIs in ``experiments/``
+KMF-DQ). ``compare`` runs several controllers on identical trials; ``adaptation`` does so in each
+of several scenarios (events, a noisy camera). The CLIs in ``experiments/``
 are thin wrappers over these two functions.
 """
 
@@ -22,7 +23,7 @@ from typing import Any
 
 from kmfdq import checkpoint, config, provenance, registry, report, results, rundir, sweep
 from kmfdq import grid as grid_  # (study.grid is the function)
-from kmfdq.config import CompareConfig, SweepConfig
+from kmfdq.config import AdaptationConfig, CompareConfig, SweepConfig
 from kmfdq.controller import Controller
 
 
@@ -168,4 +169,34 @@ def compare(cfg_or_path: Any, out: str | Path | None = None, progress: bool = Tr
         rundir.write_atomic(path / "config.yaml", rundir.config_yaml(cfg))
         rundir.write_atomic(path / "compare.md", report.compare_table(metrics) + "\n")
         rundir.write_atomic(path / "compare.json", json.dumps(metrics, indent=2) + "\n")  # last: the comparison is complete
+    return runs
+
+
+def adaptation(cfg_or_path: Any, out: str | Path | None = None, progress: bool = True,
+               overwrite: bool = False) -> dict[str, dict[str, Result]]:
+    """Runs every controller of an :class:`~kmfdq.config.AdaptationConfig` in every scenario, on identical trials.
+
+    With ``out``: ``out/<scenario>/<controller>/`` run directories, ``adaptation.json`` (scenario →
+    controller → metrics), ``adaptation.md`` (a table) and ``adaptation.png`` (distance to target vs
+    primitive per scenario, median and quartiles per controller, the change marked).
+    """
+    cfg = load(cfg_or_path, AdaptationConfig)
+    path = rundir.create(out, "adaptation", overwrite) if out is not None else None
+    runs: dict[str, dict[str, Result]] = {}
+    for sc in cfg.scenarios:
+        study_cfg = cfg.study(sc)
+        runs[sc.name] = {}
+        for name in cfg.controllers:
+            if progress:
+                print(f"{sc.name} / {name}:", flush=True)
+            runs[sc.name][name] = run(study_cfg, name, None if path is None else path / sc.name / name, progress)
+    if path is not None:
+        from kmfdq import plots
+
+        metrics = {s: {c: r.metrics for c, r in rs.items()} for s, rs in runs.items()}
+        plots.adaptation_curves(cfg, {s: {c: r.arrays for c, r in rs.items()} for s, rs in runs.items()},
+                                path / "adaptation.png")
+        rundir.write_atomic(path / "config.yaml", rundir.config_yaml(cfg))
+        rundir.write_atomic(path / "adaptation.md", report.adaptation_table(metrics) + "\n")
+        rundir.write_atomic(path / "adaptation.json", json.dumps(metrics, indent=2) + "\n")  # last: complete
     return runs

@@ -1,6 +1,7 @@
 """The KMF-DQ controller in isolation: pose-only inputs, holding, exploring, recording, surprise."""
 
 import ast
+import dataclasses
 import subprocess
 import sys
 from pathlib import Path
@@ -35,11 +36,11 @@ def test_pose_only_controller_modules_import_no_simulator(module):
         elif isinstance(node, ast.ImportFrom):
             names |= {f"{node.module}.{a.name}" for a in node.names} | {node.module}
     banned = ("mujoco", "kmfdq.sim", "kmfdq.arm", "kmfdq.primitives", "kmfdq.sweep", "kmfdq.polygon", "kmfdq.rollout",
-              "kmfdq.trials", "kmfdq.registry", "kmfdq.study", "kmfdq.model_based")
+              "kmfdq.trials", "kmfdq.registry", "kmfdq.study", "kmfdq.model_based", "kmfdq.events", "kmfdq.camera")
     assert not [n for n in names if n.startswith(banned) or n in {"kmfdq.arm", "kmfdq.primitives"}], names
     # And at run time: importing the controller loads no simulator.
     code = (f"import sys, kmfdq.{module}; bad = [m for m in sys.modules if m.startswith(('mujoco', 'kmfdq.sim', 'kmfdq.arm', "
-            "'kmfdq.primitives', 'kmfdq.rollout', 'kmfdq.model_based'))]; assert not bad, bad")
+            "'kmfdq.primitives', 'kmfdq.rollout', 'kmfdq.model_based', 'kmfdq.events', 'kmfdq.camera'))]; assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
 
 
@@ -70,6 +71,23 @@ def test_holds_at_target_and_freezes():
     assert int(s2.memory.count) == 0  # frozen: nothing recorded once done
 
 
+def test_confirm_looks_again_before_holding():
+    ctrl = controller.kmfdq(dataclasses.replace(CFG, confirm=2), n_joints=3, tau_max=10.0)
+    p = pose(0.1, [0.5, 0.2, 0.0])
+    near = dq.mul(p, pose(1e-4, [1e-4, 0, 0]))
+    s = ctrl.init(jax.random.key(1), p)
+    tau, s, d = ctrl.decide(s, p, near)  # the first look within σ: zero torque, not yet held
+    assert not bool(d.done) and not bool(d.exploring) and bool(s.looking) and np.all(np.asarray(tau) == 0)
+    assert int(s.explore_left) == CFG.initial_explore  # a look is not an exploration
+    s = ctrl.record(s, p, tau, p)
+    assert int(s.memory.count) == 0  # and teaches nothing
+    away = pose(0.3, [0.2, 0.2, 0.0])
+    _, s_away, d_away = ctrl.decide(s, away, near)  # seen outside σ again: the count starts over
+    assert not bool(d_away.done) and int(s_away.within) == 0
+    tau, s, d = ctrl.decide(s, p, near)  # the second look in a row: hold
+    assert bool(d.done) and int(s.within) == 2
+
+
 def test_surprise_triggers_bounded_reexploration():
     p = pose(0.0, [0.5, 0.0, 0.0])
     s = CTRL.init(jax.random.key(2), p)._replace(explore_left=jnp.zeros((), jnp.int32))
@@ -97,6 +115,37 @@ def test_nearest_uses_start_poses_and_ignores_empty_slots():
         s = RECORD(s, st, jnp.zeros(3), st)
     idx = np.asarray(controller.nearest(s.memory, pose(0.0, [0.78, 0, 0]), 4))
     assert sorted(idx.tolist()) == [1, 2, 3, 4]  # starts 0.6–0.9 are nearest to 0.78; slots ≥ 6 are empty
+
+
+def test_nearest_prefers_fresh_entries_and_falls_back_on_stale_ones():
+    p = pose(0.0, [0.5, 0.0, 0.0])
+    s = CTRL.init(jax.random.key(3), p)
+    for i in range(6):
+        st = pose(0.0, [0.5 + 0.1 * i, 0, 0])
+        s = RECORD(s, st, jnp.zeros(3), st)
+    q = pose(0.0, [0.78, 0, 0])
+    # entries 0-2 stale: the three fresh ones first, then the nearest stale one (start 0.7)
+    assert sorted(np.asarray(controller.nearest(s.memory, q, 4, 3)).tolist()) == [2, 3, 4, 5]
+    assert sorted(np.asarray(controller.nearest(s.memory, q, 4, 0)).tolist()) == [1, 2, 3, 4]
+    # the ring's write indices: slot j of a memory of 16 that has seen 20 entries holds write 16 + j (j < 4)
+    ring = s.memory._replace(count=jnp.asarray(20, jnp.int32))
+    assert np.asarray(controller.written_at(ring)).tolist() == [16, 17, 18, 19] + list(range(4, 16))
+
+
+def test_forget_on_surprise_makes_older_entries_stale():
+    ctrl = controller.kmfdq(dataclasses.replace(CFG, forget="surprise"), n_joints=3, tau_max=10.0)
+    p = pose(0.0, [0.5, 0.0, 0.0])
+    s = ctrl.init(jax.random.key(2), p)._replace(explore_left=jnp.zeros((), jnp.int32))
+    for _ in range(3):
+        s = ctrl.record(s, p, jnp.ones(3), p)
+    anticipated = pose(0.0, [0.04, 0.0, 0.0])
+    s = s._replace(anticipated=anticipated, exploring=jnp.zeros((), bool))
+    assert int(ctrl.record(s, p, jnp.ones(3), dq.mul(p, anticipated)).fresh_from) == 0  # as anticipated
+    far = dq.from_rt(dq.rotation(p), dq.translation(p) + jnp.array([0.0, 0.1, 0.0]))
+    s1 = ctrl.record(s, p, jnp.ones(3), far)
+    assert int(s1.fresh_from) == 3 and int(s1.memory.count) == 4  # the surprising entry is the first fresh one
+    keep = controller.kmfdq(dataclasses.replace(CFG, forget="none"), n_joints=3, tau_max=10.0)
+    assert int(keep.record(s, p, jnp.ones(3), far).fresh_from) == 0  # forget: none keeps every entry fresh
 
 
 def test_subgoal_is_capped_and_on_the_screw_path():

@@ -166,3 +166,49 @@ def test_a_trial_runs_as_without_its_event_up_to_the_event():
     moved = np.abs(payload["pose_trace"][ran, s] - base["pose_trace"][ran, s]).max(axis=-1)
     assert np.all(moved > 1e-6), moved  # primitive s ran on the heavier arm
     assert "events" not in study.run(cfg_of(SMALL), progress=False).metrics
+
+
+ADAPT = {**{k: v for k, v in PAYLOAD.items() if k != "events"}, "controllers": ["kmfdq"],
+         "scenarios": [{"name": "none"}, {"name": "payload", "events": PAYLOAD["events"]}]}
+
+
+@pytest.mark.parametrize("change, key, expected", [
+    ({"events": PAYLOAD["events"]}, "events", "give them per scenario"),
+    ({"scenarios": []}, "scenarios", "at least one"),
+    ({"scenarios": [{"name": "a"}, {"name": "a"}]}, "scenarios[1].name", "used once"),
+    ({"scenarios": [{"name": "../x"}]}, "scenarios[0].name", "a directory name"),
+    ({"scenarios": [{"name": "a", "events": [{"at": 3, "tool": [1, 2]}]}]}, "scenarios[0].events[0].tool", "3 coordinates"),
+    ({"scenarios": [{"name": "a", "observation": {"noise_orientation_deg": -1}}]},
+     "scenarios[0].observation.noise_orientation_deg", "≥ 0"),
+    ({"scenarios": [{"name": "a", "set": ["controller.bogus=1"]}]}, "scenarios[0].set", "a setting of the config"),
+    ({"scenarios": [{"name": "a", "set": ["controller.confirm=0"]}]}, "scenarios[0].set", "≥ 1 looks"),
+])
+def test_bad_adaptation_config_names_the_key(change, key, expected):
+    with pytest.raises(ConfigError) as e:
+        config.from_dict(config.AdaptationConfig, {**ADAPT, **change})
+    assert str(e.value).startswith(key + ":") and expected in str(e.value), str(e.value)
+
+
+def test_adaptation_cli_writes_every_scenario_and_controller(tmp_path):
+    import sys
+    from pathlib import Path
+
+    import yaml
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+    import adaptation  # the CLI under test
+
+    path = tmp_path / "adapt.yaml"
+    path.write_text(yaml.safe_dump(ADAPT))
+    out = tmp_path / "out"
+    m = adaptation.main(["--config", str(path), "--out", str(out)])
+    for name in ("config.yaml", "adaptation.json", "adaptation.md", "adaptation.png",
+                 "none/kmfdq/metrics.json", "payload/kmfdq/arrays.npz"):
+        assert (out / name).is_file(), name
+    assert set(m) == {"none", "payload"} and set(m["none"]) == {"kmfdq"}
+    assert "events" in m["payload"]["kmfdq"] and "events" not in m["none"]["kmfdq"]
+    plain = study.run(cfg_of(SMALL), progress=False).metrics
+    assert m["none"]["kmfdq"]["success_rate"] == plain["success_rate"]
+    assert m["none"]["kmfdq"]["steps_median"] == plain["steps_median"]
+    table = (out / "adaptation.md").read_text().splitlines()
+    assert len(table) == 4 and table[3].startswith("| payload | kmfdq |")

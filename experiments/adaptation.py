@@ -1,0 +1,46 @@
+"""Adaptation to a kinematic change mid-run and to a noisy camera, per controller (a thin CLI over
+``kmfdq.study.adaptation``).
+
+    python experiments/adaptation.py --config configs/adaptation.yaml --out runs/adaptation
+
+Every scenario of the config (events at a primitive, a camera's noise) × every controller is a study on
+identical trials. Writes ``<out>/<scenario>/<controller>/`` run directories, ``adaptation.json``,
+``adaptation.md`` and ``adaptation.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from kmfdq import cli, host_devices
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--config", default="configs/adaptation.yaml", help="YAML adaptation config")
+    ap.add_argument("--out", default=None, help="output directory (default: runs/adaptation-<timestamp>)")
+    ap.add_argument("--overwrite", action="store_true", help="replace an existing output directory")
+    ap.add_argument("--host-devices", type=int, default=None,
+                    help="XLA CPU devices to split the trials over (default: one fewer than the cores, at least one; read at start-up)")
+    args = ap.parse_args(argv)
+
+    import time
+
+    from kmfdq import compile_cache, config, report, rundir, study
+
+    cfg = study.load(args.config, config.AdaptationConfig)  # validated before any JAX work
+    compile_cache.enable()
+    t0 = time.perf_counter()
+    out = args.out or rundir.default("adaptation")
+    runs = study.adaptation(cfg, out=out, overwrite=args.overwrite)
+    metrics = {s: {c: r.metrics for c, r in rs.items()} for s, rs in runs.items()}
+    print(report.adaptation_table(metrics))
+    print(f"wall time {time.perf_counter() - t0:.1f} s for {sum(len(r) for r in runs.values())} studies "
+          f"(compile included); output: {out}")
+    return metrics
+
+
+if __name__ == "__main__":
+    host_devices.apply(sys.argv)
+    cli.guarded(main)

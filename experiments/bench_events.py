@@ -1,0 +1,57 @@
+"""What events cost per primitive: the adaptation config's study without events against the same study
+with each change scenario's events (the arm's model then made per trial at every primitive).
+
+    python experiments/bench_events.py [--config configs/adaptation.yaml] [--reps 3] [--out runs/bench_events.json]
+
+One process; the first run of each case compiles, then ``--reps`` timed runs interleaved across the
+cases, best kept. Trials take different paths with and without a change, so the cost is per
+lane-step (every primitive stepped by every lane of a batch): the run's wall time over its lane-steps,
+and the ratio of each case's to the no-event study's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from kmfdq import cli, host_devices
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--config", default="configs/adaptation.yaml")
+    ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument("--out", default=None, help="JSON file for the results")
+    ap.add_argument("--host-devices", type=int, default=None)
+    args = ap.parse_args()
+    args.out = cli.out_file(args.out)
+
+    from kmfdq import compile_cache, config, study
+
+    compile_cache.enable()
+    cfg = study.load(args.config, config.AdaptationConfig)
+    cases = {"no events": cfg.study()}
+    cases.update({sc.name: cfg.study(sc) for sc in cfg.scenarios if sc.events})
+    best = {k: float("inf") for k in cases}
+    steps = {}
+    for rep in range(args.reps + 1):  # rep 0 compiles
+        for name, c in cases.items():
+            t = time.perf_counter()
+            r = study.run(c, progress=False)
+            dt = time.perf_counter() - t
+            steps[name] = int(r.arrays["lane_steps"])
+            if rep:
+                best[name] = min(best[name], dt / steps[name])
+            print(f"rep {rep} {name}: {dt:.2f} s, {steps[name]} lane-steps (success {r.metrics['success_rate']:.0%})",
+                  flush=True)
+    ref = best["no events"]
+    rows = {k: {"us_per_lane_step": 1e6 * v, "lane_steps": steps[k], "ratio": v / ref} for k, v in best.items()}
+    for k, v in rows.items():
+        print(f"{k:16s} {v['us_per_lane_step']:8.1f} µs per lane-step  {v['ratio']:.3f}×")
+    cli.write_json(args.out, {"config": args.config, "reps": args.reps, "rows": rows})
+
+
+if __name__ == "__main__":
+    host_devices.apply(sys.argv)
+    cli.guarded(main)
