@@ -354,7 +354,7 @@ class AdaptationConfig(CompareConfig):
         for i, sc in enumerate(self.scenarios):
             _check(re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]*", sc.name) is not None, f"{k}[{i}].name",
                    f"a name of letters, digits, '.', '-' and '_' (a directory name), got {sc.name!r}")
-            _check(names.count(sc.name) == 1, f"{k}[{i}].name", f"a name used once, got {sc.name!r} twice")
+            _check(sc.name not in names[:i], f"{k}[{i}].name", f"a name used once, got {sc.name!r} again")
             for j, e in enumerate(sc.events):
                 e.validate(f"{k}[{i}].events[{j}]", self.arm.n)
             sc.observation.validate(f"{k}[{i}].observation")

@@ -167,7 +167,7 @@ def test_any_controller_state_runs_through_the_harness(tiny_run):
     r = study.run(cfg, controller=rand, progress=False)
     assert r.metrics["success_rate"] == 0 and r.metrics["controller"] == "custom"
     assert np.all(r.arrays["reason"] == results.Reason.BUDGET)
-    assert r.metrics["failures"] == {"budget": 8, "nan": 0, "over_budget_with_exploration": 0}
+    assert r.metrics["failures"] == {"budget": 8, "nan": 0, "off_target": 0, "over_budget_with_exploration": 0}
     assert np.all(r.arrays["steps"] == 3) and np.all(r.arrays["control_steps"] == 3)
     assert r.arrays["dist_trace"].shape == (8, 3) and r.metrics["summary"] == {}
     # The torques sent are the key's draws, in order: the harness passed the state through untouched.
