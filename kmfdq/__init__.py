@@ -15,10 +15,10 @@ from kmfdq import host_devices as _host_devices
 
 _host_devices.cpu_codegen()
 
-__all__ = ["dq", "quat", "run", "compare", "Result"]
+__all__ = ["dq", "quat", "run", "compare", "adaptation", "Result"]
 __version__ = "0.1.0"
 
-_FROM_STUDY = ("run", "compare", "Result")
+_FROM_STUDY = ("run", "compare", "adaptation", "Result")
 
 
 def __getattr__(name: str):

@@ -1,8 +1,9 @@
 """The jitted programs of a batched study: per-trial arms, starts, FK targets, chunks of steps.
 
 One step, as data flows: ``decide`` on the pose seen → the primitive on the trial's MJX arm as its
-events leave it (``kmfdq.events``) → ``observe`` → the camera (``kmfdq.camera``) → ``record``. The harness keeps its own bookkeeping (:class:`Stats`) beside the controller's state,
-which it passes through without looking inside; what it needs to know comes back as a
+events leave it (``kmfdq.events``) → ``observe`` → the camera (``kmfdq.camera``) → ``record``. The
+harness keeps its own bookkeeping (:class:`Stats`) beside the controller's state, which it passes
+through without looking inside; what it needs to know comes back as a
 :class:`~kmfdq.controller.Decision`. Joint angles appear only in the trace (for figures).
 """
 
@@ -88,15 +89,15 @@ def finished(stats: Stats, budget: int) -> Array:
 class Rollout(NamedTuple):
     """The jitted pieces of a batched study (all functions of arrays; trial or lane axis first).
 
-    ``setup`` is a :class:`Setup`: the per-trial MJX models are made from it inside each program. Arrays of all trials are sharded over ``mesh`` in contiguous
-    blocks; ``take`` and ``put`` move lanes between those and a lane batch by per-device local
-    indices (see ``sweep.run``).
+    ``setup`` is a :class:`Setup`: the per-trial MJX models are made from it inside each program.
+    Arrays of all trials are sharded over ``mesh`` in contiguous blocks; ``take`` and ``put`` move
+    lanes between those and a lane batch by per-device local indices (see ``sweep.run``).
     """
 
     mesh: Mesh
     controller: Controller
     start: Callable  # (setup, q_start, keys) -> Carry at rest at q_start, fresh controller
-    fk: Callable  # (setup, q) -> end-effector poses of the arms after every event: reachable targets, harness only
+    fk: Callable  # (setup, q) -> poses of the arms after their events: reachable targets, harness only
     run_chunk: Callable  # (setup, targets, carry, budget) -> (carry, TraceRow (chunk, B, ...), executed)
     take: Callable  # (tree, idx) -> the lanes idx of every leaf (idx beyond a block: a repeated lane)
     put: Callable  # (tree, idx, lanes) -> tree with lanes written back (idx beyond a block: dropped)
