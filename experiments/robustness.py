@@ -8,6 +8,8 @@ baseline instead of KMF-DQ on the same trials. A run checkpoints into its run di
 kill or Ctrl-C, the same command with ``--resume`` continues it. ``--set KEY=VALUE`` changes one
 setting; ``--set KEY=V1,V2,...`` (or a ``grid:`` section in the config, ``kmfdq/grid.py``) runs a grid,
 one study per cell, into ``<out>/cells/`` with ``grid.json``, ``grid.md`` and ``grid.png``.
+``--coordinator HOST:PORT --num-processes N --process-id I`` (one command per process) splits the
+trials over N processes (``jax.distributed``; ``kmfdq/hosts.py``): process 0 writes the run directory.
 """
 
 from __future__ import annotations
@@ -32,15 +34,24 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--controller", default="kmfdq", choices=CONTROLLERS, help="controller to run (default kmfdq)")
     ap.add_argument("--host-devices", type=int, default=None,
                     help="XLA CPU devices to split the trials over (default: one fewer than the cores, at least one; read at start-up)")
+    ap.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                    help="jax.distributed: process 0's address; with --num-processes and --process-id")
+    ap.add_argument("--num-processes", type=int, default=None, help="jax.distributed: processes in the group")
+    ap.add_argument("--process-id", type=int, default=None, help="jax.distributed: this process's index (0 writes)")
     args = ap.parse_args(argv)
+    group = (args.coordinator, args.num_processes, args.process_id)
+    if any(v is not None for v in group) and None in group:
+        ap.error("--coordinator, --num-processes and --process-id go together")
 
-    from kmfdq import compile_cache, config, grid, report, rundir, study, sweep
+    from kmfdq import compile_cache, config, grid, hosts, report, rundir, study, sweep
+    from kmfdq.errors import check
 
     data = config.read(args.config)
     overrides, axes = grid.parse_sets(args.set)
     if grid.is_grid(data) or axes:  # every cell validated before any JAX work
         if args.resume:
             raise config.ConfigError(grid.NO_RESUME)
+        check(args.coordinator is None, "--coordinator", "one study (a grid runs its cells in one process)")
         compile_cache.enable()
         out = Path(args.out or rundir.default("grid"))
         runs = study.grid(data, args.set, args.controller, out=out, overwrite=args.overwrite)
@@ -48,6 +59,10 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"{len(runs)} cells; output: {out}")
         return json.loads((out / "grid.json").read_text())
     cfg = config.from_dict(config.SweepConfig, grid.with_overrides(data, overrides))  # validated before any JAX work
+    if args.coordinator is not None:
+        check(args.num_processes >= 1 and 0 <= args.process_id < args.num_processes, "--process-id",
+                     f"an index in [0, {args.num_processes}) of ≥ 1 processes")
+        hosts.initialize(args.coordinator, args.num_processes, args.process_id)
     compile_cache.enable()
     out = args.out or rundir.default("robustness")
     try:
@@ -57,9 +72,12 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"stopped at primitive {e.t}; to continue: python {sys.argv[0]} --config {args.config}{sets} "
               f"--controller {args.controller} --out {out} --resume", file=sys.stderr)
         raise SystemExit(130) from None
+    if hosts.index() != 0:
+        print(f"process {hosts.index()}: {len(r.arrays['reached'])} trials sent to process 0")
+        return r.metrics
     print(report.table(r.metrics))
-    print(f"wall time {r.metrics['wall_s']:.1f} s (compile included) on {r.metrics['devices']} device(s); "
-          f"run directory: {r.path}")
+    print(f"wall time {r.metrics['wall_s']:.1f} s (compile included) on {r.metrics['devices']} device(s) "
+          f"in {r.metrics['processes']} process(es); run directory: {r.path}")
     return r.metrics
 
 

@@ -118,7 +118,8 @@ def build(arm: Arm = Arm(), dtype=None) -> tuple[mujoco.MjModel, mjx.Model]:
     """Compiles mjcf(arm) with MuJoCo and puts it on MJX, floats cast to dtype (default: JAX's float, float32)."""
     mj_model = mujoco.MjModel.from_xml_string(mjcf(arm))
     dtype = jax.dtypes.canonicalize_dtype(jnp.float64 if dtype is None else dtype)
-    mjx_model = _cast_floats(mjx.put_model(mj_model), dtype)
+    # on this process's first device: MJX's default is the group's first, another process's under jax.distributed
+    mjx_model = _cast_floats(mjx.put_model(mj_model, device=jax.local_devices()[0]), dtype)
     return mj_model, mjx_model
 
 

@@ -64,8 +64,8 @@ class TraceRow(NamedTuple):
 
 
 def trial_mesh(devices: int | None = None) -> Mesh:
-    """A 1-D mesh over the first ``devices`` visible devices (all by default); axis "trials"."""
-    return Mesh(np.array(jax.devices()[:devices]), ("trials",))
+    """A 1-D mesh over this process's first ``devices`` devices (all by default); axis "trials"."""
+    return Mesh(np.array(jax.local_devices()[:devices]), ("trials",))
 
 
 def shard(tree, mesh: Mesh):
@@ -157,13 +157,16 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller, chunk: int, devic
         if events:
             model = model_at(s, st.steps)
         tau, decided, decision = ctrl.decide(c.cstate, c.seen, target)
-        held = decision.done
+        # Only a trial still running can reach its target: one out of budget (or NaN) that is stepped
+        # again because its lane batch goes on must not, or its result would depend on its neighbours.
+        live = ~st.nan & (st.control_steps < budget)
+        held = decision.done & live
         reached = held if not obs.noisy else held & (dq.dist(c.pose, target) < sigma)
         reached = reached & (st.done_step < 0)
         st = st._replace(done_step=jnp.where(reached, st.steps, st.done_step),
                          done_control_step=jnp.where(reached, st.control_steps, st.done_control_step),
                          held=st.held | held)
-        active = ~held & ~st.nan & (st.control_steps < budget)
+        active = ~held & live
         data = primitives.execute(model, c.data, tau, prim, desc.timestep)
         pose = arm.observe(data)
         seen = look(s, pose, st.steps + 1)

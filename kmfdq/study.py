@@ -21,10 +21,11 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from kmfdq import checkpoint, config, provenance, registry, report, results, rundir, sweep
+from kmfdq import checkpoint, config, hosts, provenance, registry, report, results, rundir, sweep
 from kmfdq import grid as grid_  # (study.grid is the function)
 from kmfdq.config import AdaptationConfig, CompareConfig, SweepConfig
 from kmfdq.controller import Controller
+from kmfdq.errors import check
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,6 +60,11 @@ def run(cfg_or_path: Any, controller: str | Controller | None = None, out: str |
     chunks is checkpointed there every ``run.checkpoint_s`` seconds and on SIGINT (which then raises
     :class:`~kmfdq.sweep.Interrupted`); ``resume=True`` continues a run directory's checkpoint and
     ends with the arrays an uninterrupted run would have. The checkpoint is removed once the run is complete.
+
+    Under ``jax.distributed`` (:mod:`kmfdq.hosts`) every process runs its own block of the trials on
+    its own devices. Process 0 gathers the arrays, writes the run directory and returns the whole
+    study; another process returns its own block's arrays with empty metrics. Several processes do
+    not checkpoint.
     """
     if isinstance(cfg_or_path, (dict, str, Path)):
         cfg_or_path = _mapping(cfg_or_path)  # a file is read once
@@ -67,21 +73,32 @@ def run(cfg_or_path: Any, controller: str | Controller | None = None, out: str |
                 raise config.ConfigError(grid_.NO_RESUME)
             return grid(cfg_or_path, None, controller, out, progress, overwrite)
     cfg = load(cfg_or_path)
-    path = rundir.claim(out, "robustness", overwrite, resume) if out is not None else None
+    procs, me = hosts.count(), hosts.index()
+    if procs > 1:
+        check(cfg.trials.n >= procs, "trials.n", f"at least one trial per process ({procs} processes)")
+        check(not resume, "--resume", "one process (a study on several processes does not checkpoint)")
+    writes = out is not None and me == 0
+    path = rundir.claim(out, "robustness", overwrite, resume) if writes else None
     if controller is None or isinstance(controller, str):
         name = controller or "kmfdq"
         ctrl = registry.build(name, cfg)
     else:
         name, ctrl = "custom", controller
     saver = None
-    if path is not None:
+    if path is not None and procs == 1:
         saver = sweep.Saver(path / checkpoint.NAME, checkpoint.meta(cfg, name, sweep.device_count()),
                             cfg.run.checkpoint_s, resume)
     age = provenance.process_age_s()
+    first, size = hosts.block(cfg.trials.n, procs, me)
+    mine = dataclasses.replace(cfg, trials=dataclasses.replace(cfg.trials, n=size))
     with provenance.timing() as timed, _stop_on_sigint(saver):
-        arrays = sweep.run(cfg, progress=report.Progress() if progress else None, controller=ctrl, saver=saver)
+        local = sweep.run(mine, progress=report.Progress() if progress else None, controller=ctrl, saver=saver,
+                          first=first)
+        arrays = hosts.gather(local)
+    if arrays is None:  # process 0 has the study; this one's block went there
+        return Result(cfg, {}, local, None)
     m = {"controller": name, **results.metrics(cfg.trials.budget, arrays),
-         "wall_s": timed["wall_s"], "devices": sweep.device_count(),
+         "wall_s": timed["wall_s"], "devices": sweep.device_count() * procs, "processes": procs,
          "provenance": provenance.collect(rundir.config_yaml(cfg), timed, age)}
     if resume:
         m["provenance"]["resumed_at_primitive"] = saver.resumed["meta"]["t"]

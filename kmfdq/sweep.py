@@ -205,5 +205,5 @@ class Interrupted(KeyboardInterrupt):
 
 
 def device_count() -> int:
-    """Devices the trial axis is sharded over."""
-    return len(jax.devices())
+    """Devices the trial axis is sharded over (this process's)."""
+    return len(jax.local_devices())
