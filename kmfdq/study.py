@@ -7,8 +7,8 @@
 ``run`` takes a config (a path, a dict or a :class:`~kmfdq.config.SweepConfig`) and a controller
 (a name of ``config.CONTROLLERS``, any :class:`~kmfdq.controller.Controller`, or None for
 KMF-DQ). ``compare`` runs several controllers on identical trials; ``adaptation`` does so in each
-of several scenarios (events, a noisy camera). The CLIs in ``experiments/``
-are thin wrappers over these two functions.
+of several scenarios (events, a noisy camera); ``grid`` runs a grid's cells. The CLIs in
+``experiments/`` are thin wrappers over these functions.
 """
 
 from __future__ import annotations
