@@ -253,7 +253,7 @@ class Event:
             v = getattr(self, name)
             if v is not None:
                 _check(len(v) == size and all(ok(x) for x in v), f"{key}.{name}",
-                       f"{size} {what}{' (one per joint)' if size == n and name != 'tool' else ''}, got {list(v)}")
+                       f"{size} {what}{'' if name.startswith('tool') else ' (one per joint)'}, got {list(v)}")
 
 
 @dataclasses.dataclass(frozen=True)
