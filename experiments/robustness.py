@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> dict:
     cfg = config.from_dict(config.SweepConfig, grid.with_overrides(data, overrides))  # validated before any JAX work
     if args.coordinator is not None:
         check(args.num_processes >= 1 and 0 <= args.process_id < args.num_processes, "--process-id",
-                     f"an index in [0, {args.num_processes}) of ≥ 1 processes")
+              f"an index in [0, {args.num_processes}) of ≥ 1 processes")
         hosts.initialize(args.coordinator, args.num_processes, args.process_id)
     compile_cache.enable()
     out = args.out or rundir.default("robustness")
