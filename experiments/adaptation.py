@@ -10,20 +10,13 @@ identical trials. Writes ``<out>/<scenario>/<controller>/`` run directories, ``a
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 from kmfdq import cli, host_devices
 
 
 def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--config", default="configs/adaptation.yaml", help="YAML adaptation config")
-    ap.add_argument("--out", default=None, help="output directory (default: runs/adaptation-<timestamp>)")
-    ap.add_argument("--overwrite", action="store_true", help="replace an existing output directory")
-    ap.add_argument("--host-devices", type=int, default=None,
-                    help="XLA CPU devices to split the trials over (default: one fewer than the cores, at least one; read at start-up)")
-    args = ap.parse_args(argv)
+    args = cli.study_parser(__doc__, "configs/adaptation.yaml", "adaptation").parse_args(argv)
 
     import time
 

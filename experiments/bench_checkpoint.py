@@ -10,7 +10,6 @@ interleaved across the cases, best kept. The ratio is each case's time over the 
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import sys
 import tempfile
@@ -21,12 +20,7 @@ from kmfdq import cli, host_devices
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--config", default="configs/robustness.yaml")
-    ap.add_argument("--reps", type=int, default=3)
-    ap.add_argument("--out", default=None, help="JSON file for the results")
-    ap.add_argument("--host-devices", type=int, default=None)
-    args = ap.parse_args()
+    args = cli.bench_parser(__doc__, "configs/robustness.yaml", reps=3).parse_args()
     args.out = cli.out_file(args.out)
 
     from kmfdq import compile_cache, study

@@ -11,7 +11,6 @@ and the ratio of each case's to the no-event study's.
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 
@@ -19,12 +18,7 @@ from kmfdq import cli, host_devices
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--config", default="configs/adaptation.yaml")
-    ap.add_argument("--reps", type=int, default=3)
-    ap.add_argument("--out", default=None, help="JSON file for the results")
-    ap.add_argument("--host-devices", type=int, default=None)
-    args = ap.parse_args()
+    args = cli.bench_parser(__doc__, "configs/adaptation.yaml", reps=3).parse_args()
     args.out = cli.out_file(args.out)
 
     from kmfdq import compile_cache, config, study

@@ -5,17 +5,13 @@
 
 from __future__ import annotations
 
-import argparse
 
 from kmfdq import cli
 from kmfdq.config import CONTROLLERS
 
 
 def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--config", default="configs/polygon.yaml", help="YAML polygon config")
-    ap.add_argument("--out", default=None, help="run directory (default: runs/polygon-<timestamp>)")
-    ap.add_argument("--overwrite", action="store_true", help="replace an existing run directory")
+    ap = cli.study_parser(__doc__, "configs/polygon.yaml", "polygon", "run directory", host_devices=False)
     ap.add_argument("--controller", default="kmfdq", choices=CONTROLLERS, help="controller to run (default kmfdq)")
     args = ap.parse_args(argv)
 

@@ -14,7 +14,6 @@ trials over N processes (``jax.distributed``; ``kmfdq/hosts.py``): process 0 wri
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -24,16 +23,11 @@ from kmfdq.config import CONTROLLERS
 
 
 def main(argv: list[str] | None = None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--config", default="configs/robustness.yaml", help="YAML sweep config")
-    ap.add_argument("--out", default=None, help="run directory (default: runs/robustness-<timestamp>)")
-    ap.add_argument("--overwrite", action="store_true", help="replace an existing run directory")
+    ap = cli.study_parser(__doc__, "configs/robustness.yaml", "robustness", "run directory")
     ap.add_argument("--resume", action="store_true", help="continue the checkpoint of an interrupted run in --out")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=V[,V...]",
                     help="set a dotted config key (controller.k=6); several values sweep it as a grid axis")
     ap.add_argument("--controller", default="kmfdq", choices=CONTROLLERS, help="controller to run (default kmfdq)")
-    ap.add_argument("--host-devices", type=int, default=None,
-                    help="XLA CPU devices to split the trials over (default: one fewer than the cores, at least one; read at start-up)")
     ap.add_argument("--coordinator", default=None, metavar="HOST:PORT",
                     help="jax.distributed: process 0's address; with --num-processes and --process-id")
     ap.add_argument("--num-processes", type=int, default=None, help="jax.distributed: processes in the group")
