@@ -20,7 +20,7 @@ import jax.numpy as jnp
 
 from kmfdq import dq
 from kmfdq.config import BroydenConfig, ControllerConfig
-from kmfdq.controller import Controller, Decision, hold, limits, ridge_solve, subgoal
+from kmfdq.controller import Controller, Decision, hold, limits, looked, ridge_solve, subgoal
 from kmfdq.regression import tangent
 
 Array = jnp.ndarray
@@ -35,7 +35,6 @@ class State(NamedTuple):
     done: Array  # () bool, the hold rule (``controller.hold``) holds
     key: Array
     within: Array  # () int32, looks in a row within σ
-    looking: Array  # () bool, the last primitive was a look (zero torque)
 
 
 def secant_update(jac: Array, b: Array, dy: Array) -> Array:
@@ -62,7 +61,7 @@ def broyden(cfg: ControllerConfig, bcfg: BroydenConfig, n_joints: int, tau_max) 
             jac=jnp.zeros((6, n_joints), dtype), sbb=jnp.zeros((n_joints, n_joints), dtype),
             sby=jnp.zeros((n_joints, 6), dtype), explore_left=jnp.asarray(cfg.initial_explore, jnp.int32),
             exploring=jnp.zeros((), bool), done=jnp.zeros((), bool), key=key,
-            within=jnp.zeros((), jnp.int32), looking=jnp.zeros((), bool))
+            within=jnp.zeros((), jnp.int32))
 
     def decide(state: State, pose: Array, target: Array) -> tuple[Array, State, Decision]:
         dtype = pose.dtype
@@ -75,7 +74,7 @@ def broyden(cfg: ControllerConfig, bcfg: BroydenConfig, n_joints: int, tau_max) 
         exploring = (state.explore_left > 0) & ~done & ~look
         tau = jnp.where(done | look, 0, jnp.where(exploring, explore_tau, control_tau)).astype(dtype)
         new = state._replace(explore_left=state.explore_left - exploring.astype(jnp.int32),
-                             exploring=exploring, done=done, key=key, within=within, looking=look)
+                             exploring=exploring, done=done, key=key, within=within)
         return tau, new, Decision(done=done, exploring=exploring)
 
     def record(state: State, pose_before: Array, tau: Array, pose_after: Array) -> State:
@@ -88,7 +87,8 @@ def broyden(cfg: ControllerConfig, bcfg: BroydenConfig, n_joints: int, tau_max) 
                         secant_update(state.jac, tau, dy))
         recorded = state._replace(
             jac=jac, sbb=jnp.where(state.exploring, sbb, state.sbb), sby=jnp.where(state.exploring, sby, state.sby))
-        return jax.tree.map(lambda new, old: jnp.where(state.done | state.looking, old, new), recorded, state)
+        frozen = state.done | looked(state.done, state.within)  # a look teaches nothing
+        return jax.tree.map(lambda new, old: jnp.where(frozen, old, new), recorded, state)
 
     def summary(state: State) -> dict[str, Array]:
         """The condition number of the final Ĵ (large: the estimate lost a direction)."""

@@ -53,7 +53,6 @@ class State(NamedTuple):
     done: Array  # () bool, dist(pose, target) < σ was seen ``confirm`` times in a row: hold
     key: Array
     within: Array  # () int32, looks in a row within σ of the target (this one included)
-    looking: Array  # () bool, the last primitive was a look: zero torque, to see the pose again
     fresh_from: Array  # () int32, entries written before this one are stale (``forget: surprise``)
 
 
@@ -102,6 +101,12 @@ def hold(done: Array, within: Array, pose: Array, target: Array, sigma: float, c
     within = jnp.where(near, within + 1, 0)
     held = done | (within >= confirm)
     return Hold(held, within, near & ~held)
+
+
+def looked(done: Array, within: Array) -> Array:
+    """Whether the primitive last decided was a look (:func:`hold`'s ``look``), from the state it left:
+    seen within σ, not held."""
+    return (within > 0) & ~done
 
 
 def subgoal(pose: Array, target: Array, step_cap: float, final_cap: float = 0.0) -> Array:
@@ -228,7 +233,6 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
             done=jnp.zeros((), bool),
             key=key,
             within=jnp.zeros((), jnp.int32),
-            looking=jnp.zeros((), bool),
             fresh_from=jnp.zeros((), jnp.int32),
         )
 
@@ -255,7 +259,6 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
             done=done,
             key=key,
             within=within,
-            looking=look,
         )
         return tau, new, Decision(done=done, exploring=exploring)
 
@@ -283,7 +286,8 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
         if cfg.forget == "surprise":  # what the model was built on may be out of date: prefer what follows
             recorded = recorded._replace(fresh_from=jnp.where(surprised, mem.count, state.fresh_from))
         # A held (done) trial keeps its state frozen; a look teaches nothing.
-        return jax.tree.map(lambda new, old: jnp.where(state.done | state.looking, old, new), recorded, state)
+        frozen = state.done | looked(state.done, state.within)
+        return jax.tree.map(lambda new, old: jnp.where(frozen, old, new), recorded, state)
 
     def summary(state: State) -> dict[str, Array]:
         """The last control step's regression residual and the re-explorations granted."""

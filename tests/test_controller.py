@@ -77,7 +77,7 @@ def test_confirm_looks_again_before_holding():
     near = dq.mul(p, pose(1e-4, [1e-4, 0, 0]))
     s = ctrl.init(jax.random.key(1), p)
     tau, s, d = ctrl.decide(s, p, near)  # the first look within σ: zero torque, not yet held
-    assert not bool(d.done) and not bool(d.exploring) and bool(s.looking) and np.all(np.asarray(tau) == 0)
+    assert not bool(d.done) and not bool(d.exploring) and bool(controller.looked(s.done, s.within)) and np.all(np.asarray(tau) == 0)
     assert int(s.explore_left) == CFG.initial_explore  # a look is not an exploration
     s = ctrl.record(s, p, tau, p)
     assert int(s.memory.count) == 0  # and teaches nothing
