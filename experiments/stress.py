@@ -1,12 +1,14 @@
 """Stress: the main command run many times, counting aborts and hangs, with native backtraces.
 
-    python experiments/stress.py [--runs 100] [--devices 1,2] [--timeout 300] [--set trials.n=1000] [--out runs/stress.json]
+    python experiments/stress.py [--runs 100] [--devices 1,2] [--concurrent 2] [--timeout 300]
+                                 [--set trials.n=1000] [--out runs/stress.json]
 
 Each run is ``experiments/robustness.py --config CONFIG --host-devices D`` in a fresh process with
 PYTHONFAULTHANDLER=1 (a crash prints every thread's Python stack), sharing the persistent compile
 cache. The device counts take turns, so machine load hits them alike. A run that outlives
 ``--timeout`` is a hang: its threads' native stacks are saved (``gdb -p``, when gdb is there), then it
-is killed. The counts per device count: ok, abort (killed by a signal, e.g. SIGABRT), hang, other
+is killed. ``--concurrent N`` keeps N runs going at once (they share the cores and the cache, as two
+users' runs would). The counts per device count: ok, abort (killed by a signal, e.g. SIGABRT), hang, other
 failure (exit status ≠ 0). Each abnormal run's stderr tail and backtrace go into ``--out``.
 """
 
@@ -19,6 +21,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from kmfdq import cli
@@ -64,25 +67,30 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=100, help="runs per device count")
     ap.add_argument("--devices", default="1,2", help="device counts, taking turns")
     ap.add_argument("--timeout", type=float, default=300.0, help="seconds after which a run counts as hung")
+    ap.add_argument("--concurrent", type=int, default=1, help="runs going at once")
     ap.add_argument("--set", action="append", default=[], help="passed to each run (e.g. trials.n=1000)")
     ap.add_argument("--out", default=None, help="JSON file for the counts and every abnormal run")
     args = ap.parse_args()
     args.out = cli.out_file(args.out)
     devices = [int(d) for d in args.devices.split(",")]
-    rows = []
-    with tempfile.TemporaryDirectory() as tmp:
-        for i in range(args.runs):
-            for d in devices:
-                row = one(args.config, d, args.set, Path(tmp) / f"{i}-{d}", args.timeout)
-                rows.append(row)
-                print(f"run {i + 1}/{args.runs}, {d} device(s): {row['kind']} (rc {row['rc']}, {row['wall_s']:.0f} s)",
-                      flush=True)
-                shutil.rmtree(Path(tmp) / f"{i}-{d}", ignore_errors=True)
+    jobs = [(i, d) for i in range(args.runs) for d in devices]
+
+    def job(i: int, d: int) -> dict:
+        out = Path(tmp) / f"{i}-{d}"
+        row = one(args.config, d, args.set, out, args.timeout)
+        print(f"run {i + 1}/{args.runs}, {d} device(s): {row['kind']} (rc {row['rc']}, {row['wall_s']:.0f} s)",
+              flush=True)
+        shutil.rmtree(out, ignore_errors=True)
+        return row
+
+    with tempfile.TemporaryDirectory() as tmp, ThreadPoolExecutor(max(1, args.concurrent)) as pool:
+        rows = list(pool.map(lambda j: job(*j), jobs))
     counts = {d: {k: sum(r["kind"] == k for r in rows if r["devices"] == d) for k in ("ok", "abort", "hang", "failure")}
               for d in devices}
     for d, c in counts.items():
         print(f"{d} device(s): " + ", ".join(f"{k} {v}" for k, v in c.items()))
     cli.write_json(args.out, {"config": args.config, "set": args.set, "timeout_s": args.timeout,
+                              "concurrent": args.concurrent,
                               "counts": {str(d): c for d, c in counts.items()},
                               "abnormal": [r for r in rows if r["kind"] != "ok"]})
 

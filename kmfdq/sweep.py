@@ -70,7 +70,10 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
     t0, lane_steps0 = 0, 0
     if saver is not None and saver.resumed is not None:
         t0, carry, lane_steps0 = saver.resume(carry, host)
-    lane_steps = lambda: lane_steps0 + width * int(sum(np.sum(r) for r in ran))
+    # Summed on the host: a jax sum over the devices' counts is an all-reduce, and with as many CPU devices
+    # as XLA's pool threads several in flight can take every thread while waiting for the other device
+    # (XLA aborts the process after 40 s: the SIGABRT of issue 15).
+    lane_steps = lambda: lane_steps0 + width * int(sum(np.asarray(r).sum() for r in ran))
     for t in range(t0, h, chunk):
         fin = np.asarray(rollout.finished(carry.stats, budget)) | ~real
         if progress:
@@ -91,11 +94,13 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
     first_n = lambda tree: jax.tree.map(lambda x: np.asarray(x)[:n], tree)
     pose, target = first_n(carry.pose), first_n(targets)
     final_dist = np.asarray(dq.dist(pose, target))
+    # Under gravity a reached pose must hold: the arm left a while longer at the controller's holding torque.
+    rested = first_n(ro.rest(setup, carry)) if cfg.arm.gravity else None
     after = jax.vmap(lambda at: events.change_at(cfg.events, cfg.arm.n, at, events.NEVER, pose.dtype))(
         jnp.asarray(np.asarray(draws.event_at)[:n]))
     return results.collect(first_n(draws._replace(key=None, obs_key=None)), target, first_n(carry.stats), pose,
                            final_dist, host.fill(final_dist), first_n(ro.summary(carry.cstate)), lane_steps(),
-                           jax.tree.map(np.asarray, after))
+                           jax.tree.map(np.asarray, after), rested)
 
 
 def lane_batches(running: np.ndarray, width: int) -> list[np.ndarray]:
