@@ -46,6 +46,9 @@ class Primitive:
 FORGET = ("none", "surprise")
 """Memory policies of KMF-DQ (``ControllerConfig.forget``)."""
 
+HOLDING = ("none", "learned")
+"""Holding-torque schemes of KMF-DQ (``ControllerConfig.holding``): none, or learned from drift (gravity)."""
+
 
 @dataclasses.dataclass(frozen=True)
 class RegressionConfig:
@@ -76,6 +79,9 @@ class ControllerConfig:
     surprise_ratio: float = 2.0
     surprise_min: float = 0.005
     forget: str = "surprise"  # after a surprise, older entries are neighbours only when fresh ones run short; "none": never
+    holding: str = "none"  # "learned": a holding torque learned from the drift braked looks show (under gravity)
+    probe: float = 0.05  # the holding scheme's probe: ± this fraction of each joint's torque limit
+    reprobe: float = 0.4  # ... probe again once the pose is this far (DQdist) from where the last probe ended
     regression: RegressionConfig = RegressionConfig()
 
     def for_joints(self, n: int) -> "ControllerConfig":
@@ -106,6 +112,9 @@ class ControllerConfig:
         _check(self.surprise_ratio > 0, f"{key}.surprise_ratio", "a ratio > 0")
         _check(self.surprise_min >= 0, f"{key}.surprise_min", "a distance ≥ 0")
         _check(self.forget in FORGET, f"{key}.forget", f"one of {list(FORGET)}, got {self.forget!r}")
+        _check(self.holding in HOLDING, f"{key}.holding", f"one of {list(HOLDING)}, got {self.holding!r}")
+        _check(0 < self.probe <= 1, f"{key}.probe", "a fraction of the torque limit in (0, 1]")
+        _check(self.reprobe > 0, f"{key}.reprobe", "a distance > 0")
         self.regression.validate(f"{key}.regression")
 
 

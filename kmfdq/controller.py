@@ -8,12 +8,15 @@ state that is any pytree (optax's discipline: the harness never looks inside it)
 * ``record(state, pose_before, tau, pose_after) -> state``
 * ``summary(state) -> {name: per-trial scalar}``, reported by the harness, never interpreted
 * ``retarget(state) -> state``, called when a new target is given with the memory kept (polygon)
+* ``actuation(state) -> Actuation``, optional: the holding torque the primitive just decided adds
 
 What the harness needs to know comes back as data (:class:`Decision`). A model-free controller
 sees only end-effector poses (unit dual quaternions), the target and its own state: this module
 imports the DQ algebra and the regression and nothing of the simulator — the import graph is the
 proof. ``kmfdq(cfg, n_joints, tau_max)`` builds KMF-DQ; ``kmf_linear`` is the same controller with
 an ordinary least-squares local model in place of DQLC/DQreg (the "why dual quaternions?" ablation).
+Under gravity (``holding: learned``) KMF-DQ also learns a holding torque from braked looks, still
+from poses alone, and tells the harness through ``actuation``.
 """
 
 from __future__ import annotations
@@ -39,6 +42,34 @@ class Memory(NamedTuple):
     disp: Array  # (M, 8)
     prim: Array  # (M, n)
     count: Array  # () int32, entries ever written
+    lift: Array | None = None  # (M, n) the change of holding torque each primitive needed (holding: learned)
+
+
+class Actuation(NamedTuple):
+    """What a primitive adds to its square wave (per-trial arrays): the torque is
+    ``hold + s(t)·lift + eq. 18``, s going from 0 to 1 along the wave's motion and 1 in the brake
+    (``primitives.execute``)."""
+
+    hold: Array  # (n,) holding torque at the start
+    lift: Array  # (n,) change of the holding torque over the primitive
+    braked: Array  # () bool: zero wave, the brake on throughout (a braked look: the drift at this hold)
+
+
+class Holding(NamedTuple):
+    """The learned holding torque (``holding: learned``) and what it is learned from."""
+
+    hold: Array  # (n,) the holding torque
+    offset: Array  # (n,) the probe's offset on it for the primitive decided last
+    lift: Array  # (n,) the lift of the primitive decided last
+    braked: Array  # () bool: the primitive decided last is a braked look
+    settle: Array  # () bool: a braked look is due (the arm moved since the last one)
+    entry: Array  # () int32: the memory slot whose lift the next correction goes to, −1: none
+    probe: Array  # () int32: the joint (1…n) the next probe look offsets, 0: not probing
+    base: Array  # (6,) the drift of the braked look the probe started from
+    probes: Array  # (n, 6) the drift of each probe look
+    drift: Array  # (6, n) drift over a braked look per N·m of hold error (the last probe's)
+    ready: Array  # () bool: a probe has measured ``drift``
+    since: Array  # (8,) the pose the last probe ended at (probe again once this far from it)
 
 
 class State(NamedTuple):
@@ -54,6 +85,7 @@ class State(NamedTuple):
     key: Array
     within: Array  # () int32, looks in a row within σ of the target (this one included)
     fresh_from: Array  # () int32, entries written before this one are stale (``forget: surprise``)
+    holding: Holding | None = None  # ``holding: learned`` only
 
 
 S = TypeVar("S")  # a controller's state: any pytree
@@ -83,6 +115,7 @@ class Controller(NamedTuple, Generic[S]):
     summary: Callable[[S], dict[str, Array]]  # per-trial scalars to report
     retarget: Callable[[S], S] = _same  # a new target, memory kept
     explore_max: int = 0
+    actuation: Callable[[S], Actuation] | None = None  # None: square waves alone
 
 
 class Hold(NamedTuple):
@@ -208,12 +241,15 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
     :func:`dq_regression`); memory, exploration, sub-goals and the surprise rule stay the same.
     Exploratory torques are uniform in ±explore_scale·tau_max per joint: a joint's limit is sized
     to what it carries, so one fraction suits the base and the wrist of one arm alike.
+    With ``holding: learned`` the controller also learns a holding torque (:func:`_holding` below).
     """
     cfg = cfg.for_joints(n_joints)
     m, k = cfg.memory, cfg.k
     fit_local = local_model or dq_regression(cfg.regression)
     limit = limits(tau_max, n_joints)
     explore = cfg.explore_scale * limit
+    learned = cfg.holding == "learned"
+    probe = cfg.probe * limit
 
     def init(key: Array, pose: Array) -> State:
         dtype = pose.dtype
@@ -222,7 +258,14 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
             disp=jnp.zeros((m, 8), dtype).at[:, 0].set(1),
             prim=jnp.zeros((m, n_joints), dtype),
             count=jnp.zeros((), jnp.int32),
+            lift=jnp.zeros((m, n_joints), dtype) if learned else None,
         )
+        zeros = jnp.zeros((n_joints,), dtype)
+        no, i32 = jnp.zeros((), bool), lambda v: jnp.asarray(v, jnp.int32)
+        holding = Holding(hold=zeros, offset=zeros, lift=zeros, braked=no, settle=~no,
+                          entry=i32(-1), probe=i32(0), base=jnp.zeros((6,), dtype),
+                          probes=jnp.zeros((n_joints, 6), dtype), drift=jnp.zeros((6, n_joints), dtype),
+                          ready=no, since=pose) if learned else None
         return State(
             memory=memory,
             explore_left=jnp.asarray(cfg.initial_explore, jnp.int32),
@@ -234,32 +277,48 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
             key=key,
             within=jnp.zeros((), jnp.int32),
             fresh_from=jnp.zeros((), jnp.int32),
+            holding=holding,
         )
 
     def decide(state: State, pose: Array, target: Array) -> tuple[Array, State, Decision]:
         """One step of Fig. 1: hold, explore, or regress the k nearest observations (eqs. 20–23)."""
         dtype = pose.dtype
         done, within, look = hold(state.done, state.within, pose, target, cfg.sigma, cfg.confirm)
+        if learned:  # a braked look after moving (and the probe looks it may start) comes first
+            hs = state.holding
+            probing = hs.probe > 0
+            busy = probing | hs.settle
+            done, within, look = (jnp.where(busy, state.done, done), jnp.where(busy, state.within, within),
+                                  look & ~busy)
         key, sub = jax.random.split(state.key)
         explore_tau = jax.random.uniform(sub, (n_joints,), dtype, -1, 1) * jnp.asarray(explore, dtype)
 
         # Control: desired displacement to the sub-goal, fitted on the k nearest observations.
         desired = dq.rel(pose, subgoal(pose, target, cfg.step_cap, cfg.final_cap))
         idx = nearest(state.memory, pose, k, state.fresh_from)
-        fit = fit_local(desired, state.memory.disp[idx], state.memory.prim[idx].T,
-                        jnp.asarray(limit, dtype))  # eqs. 20–21
+        a = state.memory.prim[idx].T
+        fit = fit_local(desired, state.memory.disp[idx], a, jnp.asarray(limit, dtype))  # eqs. 20–21
 
-        exploring = (state.explore_left > 0) & ~done & ~look
-        tau = jnp.where(done | look, 0, jnp.where(exploring, explore_tau, fit.tau)).astype(dtype)
+        still = done | look | (busy if learned else False)
+        exploring = (state.explore_left > 0) & ~still
+        tau = jnp.where(still, 0, jnp.where(exploring, explore_tau, fit.tau)).astype(dtype)
         new = state._replace(
             explore_left=state.explore_left - exploring.astype(jnp.int32),
             exploring=exploring,
             anticipated=jnp.where(exploring, dq.identity(dtype=dtype), fit.anticipated.astype(dtype)),
-            residual=jnp.where(exploring | done | look, state.residual, fit.residual.astype(dtype)),
+            residual=jnp.where(exploring | still, state.residual, fit.residual.astype(dtype)),
             done=done,
             key=key,
             within=within,
         )
+        if learned:
+            # The hold the new pose needs: the same combination of the neighbours' lifts as of their
+            # primitives (least squares: DQreg's own weights measured worse, README).
+            lift = state.memory.lift[idx].T @ lstsq(a, tau)
+            j = jnp.arange(n_joints) == hs.probe - 1
+            new = new._replace(holding=hs._replace(
+                offset=jnp.where(probing & j, jnp.asarray(probe, dtype), 0).astype(dtype),
+                lift=jnp.where(still, 0, lift).astype(dtype), braked=still))
         return tau, new, Decision(done=done, exploring=exploring)
 
     def record(state: State, pose_before: Array, tau: Array, pose_after: Array) -> State:
@@ -272,6 +331,7 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
             disp=mem.disp.at[i].set(achieved),
             prim=mem.prim.at[i].set(tau),
             count=mem.count + 1,
+            lift=mem.lift.at[i].set(state.holding.lift) if learned else None,
         )
         # Surprise: the achieved displacement against the model's own prediction.
         expected = dq.dist(dq.identity(dtype=pose_before.dtype), state.anticipated)
@@ -285,9 +345,43 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
         )
         if cfg.forget == "surprise":  # what the model was built on may be out of date: prefer what follows
             recorded = recorded._replace(fresh_from=jnp.where(surprised, mem.count, state.fresh_from))
+        if learned:
+            return _holding(state, recorded, tangent(achieved), pose_after)
         # A held (done) trial keeps its state frozen; a look teaches nothing.
         frozen = state.done | looked(state.done, state.within)
         return jax.tree.map(lambda new, old: jnp.where(frozen, old, new), recorded, state)
+
+    def _holding(state: State, recorded: State, y: Array, pose_after: Array) -> State:
+        """The holding scheme's record. A moving primitive is stored with the lift it was sent with, and the
+        hold moves by that lift. A braked look's drift y (6,) corrects the hold (and the lift of the moving
+        primitive before it) by the least-squares −drift⁺·y. When no drift matrix has been measured yet, or
+        the pose is ``reprobe`` from where it was, the look starts a probe instead: n more braked looks,
+        each at +probe on one joint, give the drift matrix by finite differences, then the correction."""
+        hs = state.holding
+        dtype = y.dtype
+        moving = recorded._replace(holding=hs._replace(hold=hs.hold + hs.lift, settle=jnp.ones((), bool),
+                                                       entry=state.memory.count % m))
+        probing = hs.probe > 0
+        start = ~probing & hs.settle & (~hs.ready | (dq.dist(pose_after, hs.since) > cfg.reprobe))
+        probes = jnp.where(probing, hs.probes.at[jnp.maximum(hs.probe - 1, 0)].set(y), hs.probes)
+        last = probing & (hs.probe == n_joints)
+        measured = ((probes - hs.base) / jnp.asarray(probe, dtype)[:, None]).T  # (6, n)
+        drift = jnp.where(last, measured, hs.drift)
+        fix = -lstsq(drift, jnp.where(last, hs.base, y))
+        fix = jnp.where(last | ~(probing | start), fix, 0)
+        hold_ = jnp.clip(hs.hold + fix, -jnp.asarray(limit, dtype), jnp.asarray(limit, dtype))
+        mem = state.memory
+        fixed = ~probing & ~start | last
+        correct = fixed & (hs.entry >= 0)
+        lift = jnp.where(correct, mem.lift.at[jnp.maximum(hs.entry, 0)].add(hold_ - hs.hold), mem.lift)
+        looked_ = state._replace(memory=mem._replace(lift=lift), holding=hs._replace(
+            hold=hold_, settle=last,  # after the probe's correction, one more braked look
+            entry=jnp.where(fixed, -1, hs.entry),
+            probe=jnp.where(start, 1, jnp.where(last, 0, hs.probe + probing)),
+            base=jnp.where(start, y, hs.base), probes=probes, drift=drift, ready=hs.ready | last,
+            since=jnp.where(last, pose_after, hs.since)))
+        out = jax.tree.map(lambda b, mv: jnp.where(hs.braked, b, mv), looked_, moving)
+        return jax.tree.map(lambda new, old: jnp.where(state.done, old, new), out, state)
 
     def summary(state: State) -> dict[str, Array]:
         """The last control step's regression residual and the re-explorations granted."""
@@ -298,8 +392,14 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
         return state._replace(done=jnp.zeros_like(state.done), reexplored=jnp.zeros_like(state.reexplored),
                               within=jnp.zeros_like(state.within))
 
+    def actuation(state: State) -> Actuation:
+        """The holding torque (with the probe's offset), its lift, and whether the primitive is a braked look."""
+        hs = state.holding
+        return Actuation(hs.hold + hs.offset, hs.lift, hs.braked)
+
     return Controller(init, decide, record, summary, retarget,
-                      explore_max=cfg.initial_explore + cfg.reexplore_max)
+                      explore_max=cfg.initial_explore + cfg.reexplore_max,
+                      actuation=actuation if learned else None)
 
 
 def kmf_linear(cfg: ControllerConfig, n_joints: int, tau_max) -> Controller[State]:

@@ -5,6 +5,10 @@ wave of eq. 18 from rest for ``Primitive.duration`` seconds and then lets the ar
 ``Primitive.brake`` seconds with zero torque and the joint damping raised to
 ``Primitive.brake_damping``.  The brake needs no joint sensing: it is a passive damper
 switched on for a fixed time.  One ``lax.scan`` runs both phases.
+
+Under gravity a controller may add an :class:`Actuation`: a holding torque kept through the whole
+primitive, a change of it ramped in over the wave (the hold the new pose needs), and a braked look
+(zero wave, brake on throughout: the arm's drift at that hold, slowed to a measurable creep).
 """
 
 from __future__ import annotations
@@ -17,8 +21,9 @@ import numpy as np
 from kmfdq.sim import mjx
 
 from kmfdq.config import Primitive  # the one type of a primitive's timing: the config section ``primitive:``
+from kmfdq.controller import Actuation  # what a controller adds to the wave: the contract's type
 
-__all__ = ["Primitive", "square_wave", "n_steps", "schedule", "execute"]
+__all__ = ["Primitive", "Actuation", "square_wave", "n_steps", "schedule", "execute", "rest"]
 
 
 def square_wave(tau, t, duration):
@@ -70,27 +75,56 @@ def _like(tree, ref):
     )
 
 
-def execute(model: mjx.Model, data: mjx.Data, tau, prim: Primitive, dt: float) -> mjx.Data:
+def execute(model: mjx.Model, data: mjx.Data, tau, prim: Primitive, dt: float,
+            act: Actuation | None = None) -> mjx.Data:
     """Runs primitive tau (n_joints,) (eq. 18, clipped to the torque limit) from rest, then the brake; one lax.scan.
 
     dt must be the model's time step as a Python float (``Arm.timestep``); prim and dt are
-    static (jit with static_argnames=("prim", "dt")).  Returns the data after the brake, passed through
-    mjx.forward so that its site poses belong to its final qpos (as reset's do), with the same dtypes as
-    the input so that feeding it back to the jitted function does not retrace.
+    static (jit with static_argnames=("prim", "dt")).  With ``act`` the holding torque and its lift
+    are added (the sum clipped to the limit) and a braked look keeps the brake on throughout.
+    Returns the data after the brake, passed through mjx.forward so that its site poses belong to
+    its final qpos (as reset's do), with the same dtypes as the input so that feeding it back to the
+    jitted function does not retrace.
     """
     factor, braking = schedule(prim, dt)
+    n_wave = n_steps(prim, dt)[0]
+    # the lift follows the wave's own motion: from rest, accelerated, braked to rest (2u², then 1 − 2(1 − u)²)
+    u = np.minimum(1.0, (np.arange(factor.size) + 1.0) / max(n_wave, 1))
+    ramp = np.where(u <= 0.5, 2 * u**2, 1 - 2 * (1 - u) ** 2)
     lo, hi = model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1]
     tau = jnp.clip(jnp.asarray(tau, data.ctrl.dtype), lo, hi)
     normal = model.dof_damping
     braked = jnp.full_like(normal, prim.brake_damping)
 
     def step(d, x):
-        f, brake = x
-        m = model.replace(dof_damping=jnp.where(brake, braked, normal))
-        d = d.replace(ctrl=(f * tau).astype(d.ctrl.dtype))
+        f, brake, s = x if act is not None else (*x, None)
+        if act is None:
+            m = model.replace(dof_damping=jnp.where(brake, braked, normal))
+            ctrl = f * tau
+        else:
+            m = model.replace(dof_damping=jnp.where(brake | act.braked, braked, normal))
+            ctrl = jnp.clip(act.hold + s * act.lift + jnp.where(act.braked, 0, f * tau), lo, hi)
+        d = d.replace(ctrl=ctrl.astype(d.ctrl.dtype))
         return _like(mjx.step(m, d), d), None
 
-    xs = (jnp.asarray(factor, data.ctrl.dtype), jnp.asarray(braking))
+    dtype = data.ctrl.dtype
+    xs = (jnp.asarray(factor, dtype), jnp.asarray(braking))
+    if act is not None:
+        xs += (jnp.asarray(ramp, dtype),)
     out, _ = jax.lax.scan(step, data, xs)
     # mjx.step leaves positions-derived fields (site poses) at the last step's start: bring them up to date
+    return _like(mjx.forward(model, out), data)
+
+
+def rest(model: mjx.Model, data: mjx.Data, hold, seconds: float, prim: Primitive, dt: float) -> mjx.Data:
+    """The arm left ``seconds`` at the holding torque ``hold`` (n,) with the brake on: the settling
+    phase, continued (a reached pose must hold). Static seconds, prim and dt, as in :func:`execute`."""
+    lo, hi = model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1]
+    m = model.replace(dof_damping=jnp.full_like(model.dof_damping, prim.brake_damping))
+    ctrl = jnp.clip(jnp.asarray(hold, data.ctrl.dtype), lo, hi)
+
+    def step(d, _):
+        return _like(mjx.step(m, d.replace(ctrl=ctrl)), d), None
+
+    out, _ = jax.lax.scan(step, data, None, length=max(1, round(seconds / dt)))
     return _like(mjx.forward(model, out), data)

@@ -45,6 +45,11 @@ def table(m: dict) -> str:
         *((f"{k} (mean per trial)", _fmt(v, ".4g")) for k, v in m["summary"].items()),
         ("failures", ", ".join(f"{k} {v}" for k, v in m["failures"].items())),
     ]
+    if "rest" in m:  # under gravity: the reached poses after the rest at the holding torque
+        r = m["rest"]
+        rows += [(f"held through a {r['seconds']:g} s rest", _fmt(100 * r["success_rate_held"], ".1f") + " %"),
+                 ("rest drift mm / deg median (max)", f"{_fmt(r['drift_mm_median'], '.3f')} / "
+                  f"{_fmt(r['drift_deg_median'], '.3f')} ({_fmt(r['drift_mm_max'], '.3f')} / {_fmt(r['drift_deg_max'], '.3f')})")]
     w = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{w}}  {v}" for k, v in rows)
 

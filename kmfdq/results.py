@@ -8,6 +8,10 @@ import numpy as np
 
 from kmfdq import dq, quat
 
+REST_S = 1.0
+"""Seconds a reached pose is left at the controller's final holding torque (brake on) to show it holds
+(``kmfdq.rollout`` rests the arm)."""
+
 
 class Reason(enum.IntEnum):
     """How a trial ended, as stored per trial in the arrays (``reason``)."""
@@ -25,7 +29,7 @@ HARNESS_ARRAYS = ("q_start", "q_target", "link_scale", "link_masses", "target", 
                   "control_steps", "done_step", "done_control_step", "reached", "reason", "pos_err_m",
                   "ori_err_rad", "final_dist", "dist_trace", "tau_trace", "pose_trace", "qpos_trace",
                   "lane_steps", "event_at", "explored_after", "after_link_scale", "after_mass_scale",
-                  "after_joint_offset_rad", "after_tool", "after_tool_quat")
+                  "after_joint_offset_rad", "after_tool", "after_tool_quat", "rest_pose", "rest_drift", "rest_dist")
 
 
 def errors(pose, target) -> tuple[np.ndarray, np.ndarray]:
@@ -35,12 +39,14 @@ def errors(pose, target) -> tuple[np.ndarray, np.ndarray]:
     return pos, ori
 
 
-def collect(trials, targets, stats, pose, final_dist, traces, summary: dict, lane_steps: int, after) -> dict:
+def collect(trials, targets, stats, pose, final_dist, traces, summary: dict, lane_steps: int, after,
+            rested=None) -> dict:
     """The run's per-trial numpy arrays (see ``HARNESS_ARRAYS``) plus the controller's summary entries.
 
     Every argument holds the same n trials: the draws, target poses, the rollout's ``Stats``, final
     poses and their distance to the targets, the traces ``(dist, tau, pose, qpos)`` (n, horizon, ...)
     the controller's ``summary`` (name → (n,)), and ``after``, each trial's ``arm.Change`` after its last event.
+    ``rested`` (under gravity): the poses after the rest at the holding torque (``rollout.REST_S``).
     """
     clash = sorted(set(summary) & set(HARNESS_ARRAYS))
     if clash:
@@ -67,14 +73,17 @@ def collect(trials, targets, stats, pose, final_dist, traces, summary: dict, lan
         after_link_scale=np.asarray(trials.link_scale) * after.link_scale,
         after_mass_scale=np.asarray(after.mass_scale), after_joint_offset_rad=np.asarray(after.joint_offset),
         after_tool=np.asarray(after.tool), after_tool_quat=np.asarray(after.tool_quat),
+        **({} if rested is None else dict(rest_pose=np.asarray(rested), rest_drift=np.asarray(dq.dist(pose, rested)),
+                                          rest_dist=np.asarray(dq.dist(rested, target)))),
         **{k: np.asarray(v) for k, v in summary.items()},
     )
 
 
-def metrics(budget: int, r: dict) -> dict:
+def metrics(budget: int, r: dict, sigma: float | None = None) -> dict:
     """Summary metrics of a run (success counts every primitive; the *_control_steps one only control).
 
-    ``summary`` holds the mean over trials of each of the controller's summary entries.
+    ``summary`` holds the mean over trials of each of the controller's summary entries. Under gravity
+    (``rest_*`` arrays) ``rest`` says how the reached poses held through the rest (within ``sigma``).
     """
     ok = r["reached"] & (r["done_step"] <= budget)
     ok_ctrl = r["reached"] & (r["done_control_step"] <= budget)
@@ -99,6 +108,24 @@ def metrics(budget: int, r: dict) -> dict:
         summary={k: float(np.mean(v)) for k, v in r.items() if k not in HARNESS_ARRAYS},
         failures=failures,
         **({"events": event_metrics(budget, r)} if r["event_at"].shape[-1] else {}),
+        **({"rest": rest_metrics(ok, r, sigma)} if "rest_drift" in r else {}),
+    )
+
+
+def rest_metrics(ok: np.ndarray, r: dict, sigma: float) -> dict:
+    """How the successful trials' poses held through the rest: still within σ, and their drift (DQdist,
+    mm, degrees) from the pose at success to the pose after the rest."""
+    pos, ori = errors(r["rest_pose"][ok], r["final_pose"][ok])
+    drift = r["rest_drift"][ok]
+    stat = lambda x, f: float(f(x)) if x.size else None
+    held = ok & (r["rest_dist"] < sigma)
+    return dict(
+        seconds=REST_S,
+        success_rate_held=float(held.mean()),
+        held_of_reached=float(held.sum() / ok.sum()) if ok.any() else None,
+        drift_median=stat(drift, np.median), drift_max=stat(drift, np.max),
+        drift_mm_median=stat(1000 * pos, np.median), drift_mm_max=stat(1000 * pos, np.max),
+        drift_deg_median=stat(np.rad2deg(ori), np.median), drift_deg_max=stat(np.rad2deg(ori), np.max),
     )
 
 

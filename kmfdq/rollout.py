@@ -21,6 +21,7 @@ from jax.sharding import PartitionSpec as P
 from kmfdq import arm, camera, dq, events as events_, primitives
 from kmfdq.config import Event, ObservationConfig, Primitive
 from kmfdq.controller import Controller
+from kmfdq.results import REST_S
 from kmfdq.robot import Arm
 
 Array = jnp.ndarray
@@ -103,6 +104,7 @@ class Rollout(NamedTuple):
     put: Callable  # (tree, idx, lanes) -> tree with lanes written back (idx beyond a block: dropped)
     summary: Callable  # controller states (B, ...) -> {name: (B,)}, the controller's report
     retarget: Callable  # controller states (B, ...) -> states for a new target, memory kept
+    rest: Callable  # (setup, carry) -> true poses after REST_S more seconds at the controller's holding torque
 
 
 @functools.lru_cache(maxsize=16)
@@ -157,6 +159,7 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller, chunk: int, devic
         if events:
             model = model_at(s, st.steps)
         tau, decided, decision = ctrl.decide(c.cstate, c.seen, target)
+        act = ctrl.actuation(decided) if ctrl.actuation is not None else None
         # Only a trial still running can reach its target: one out of budget (or NaN) that is stepped
         # again because its lane batch goes on must not, or its result would depend on its neighbours.
         live = ~st.nan & (st.control_steps < budget)
@@ -167,7 +170,7 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller, chunk: int, devic
                          done_control_step=jnp.where(reached, st.control_steps, st.done_control_step),
                          held=st.held | held)
         active = ~held & live
-        data = primitives.execute(model, c.data, tau, prim, desc.timestep)
+        data = primitives.execute(model, c.data, tau, prim, desc.timestep, act)
         pose = arm.observe(data)
         seen = look(s, pose, st.steps + 1)
         ok = jnp.all(jnp.isfinite(pose))
@@ -192,6 +195,12 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller, chunk: int, devic
 
     def start(setup, q, keys):
         return jax.vmap(start_one)(setup, q, keys)
+
+    def rest(setup, carry):
+        def one(s, c):
+            hold = ctrl.actuation(c.cstate).hold if ctrl.actuation is not None else jnp.zeros_like(c.data.ctrl)
+            return arm.observe(primitives.rest(model_at(s, c.stats.steps), c.data, hold, REST_S, prim, desc.timestep))
+        return jax.vmap(one)(setup, carry)
 
     def fk(setup, q):
         final = lambda s, q: arm.fk(model_at(s, jnp.asarray(events_.NEVER, jnp.int32)), q)
@@ -232,4 +241,4 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller, chunk: int, devic
 
     return Rollout(mesh, ctrl, jax.jit(start), jax.jit(fk), jax.jit(run_chunk, donate_argnums=2),
                    jax.jit(take), jax.jit(put, donate_argnums=0),
-                   jax.jit(jax.vmap(ctrl.summary)), jax.jit(jax.vmap(ctrl.retarget)))
+                   jax.jit(jax.vmap(ctrl.summary)), jax.jit(jax.vmap(ctrl.retarget)), jax.jit(rest))

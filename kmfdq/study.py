@@ -97,7 +97,7 @@ def run(cfg_or_path: Any, controller: str | Controller | None = None, out: str |
         arrays = hosts.gather(local)
     if arrays is None:  # process 0 has the study; this one's block went there
         return Result(cfg, {}, local, None)
-    m = {"controller": name, **results.metrics(cfg.trials.budget, arrays),
+    m = {"controller": name, **results.metrics(cfg.trials.budget, arrays, cfg.controller.sigma),
          "wall_s": timed["wall_s"], "devices": sweep.device_count() * procs, "processes": procs,
          "provenance": provenance.collect(rundir.config_yaml(cfg), timed, age)}
     if resume:

@@ -1,0 +1,27 @@
+# Model-free reaching under gravity (issue 13): the paper's study with gravity on, a 150-primitive
+# budget and the learned holding torque (kmfdq/controller.py, README "Gravity"). Joint 3 of the paper
+# arm carries the load; joints 1 and 2 turn about vertical axes.
+seed: 0
+trials:
+  n: 100
+  budget: 150                 # primitives, braked looks and exploration included
+  start_low_deg: [-180, -150, -150]
+  start_high_deg: [180, 150, 150]
+  target_low_deg: [-180, -150, -150]
+  target_high_deg: [180, 150, 150]
+arm:
+  preset: paper3
+  gravity: true
+primitive:
+  duration: 0.3
+  brake: 0.1
+  brake_damping: 50.0
+controller:
+  k: 4
+  memory: 256                 # room for every primitive of a trial
+  holding: learned            # a braked look after every moving primitive; probes of +probe·limit per joint
+  probe: 0.05
+  reprobe: 0.4
+run:
+  chunk: 10
+  lanes: 16

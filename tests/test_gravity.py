@@ -1,0 +1,160 @@
+"""Under gravity: the holding torque in a primitive, the learned holding scheme, the rest after success."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from kmfdq import arm, dq, primitives, quat, registry, results, rollout
+from kmfdq.config import ControllerConfig, Primitive, SweepConfig
+from kmfdq.controller import from_tangent, kmfdq
+from kmfdq.regression import tangent
+from kmfdq.robot import Arm
+
+from support import ambient_dtype
+
+PAPER = Arm(preset="paper3", gravity=True)
+PRIM = Primitive()
+
+
+def gravity_torque(desc: Arm, q: np.ndarray) -> np.ndarray:
+    """The joint torques that hold the arm still at q (MuJoCo's inverse dynamics): the oracle the
+    model-free scheme never sees."""
+    m = mujoco.MjModel.from_xml_string(arm.mjcf(desc))
+    d = mujoco.MjData(m)
+    out = []
+    for qi in np.atleast_2d(q):
+        d.qpos[:], d.qvel[:], d.qacc[:] = qi, 0, 0
+        mujoco.mj_inverse(m, d)
+        out.append(d.qfrc_inverse.copy())
+    return np.array(out)
+
+
+@pytest.fixture(scope="module")
+def execute():
+    _, model = arm.build(PAPER, ambient_dtype())
+    run = jax.jit(jax.vmap(lambda q, tau, act: arm.observe(primitives.execute(
+        model, arm.reset(model, q), tau, PRIM, PAPER.timestep, act)), in_axes=(0, 0, 0)))
+    return run
+
+
+def test_the_gravity_torque_holds_the_arm_and_no_torque_lets_it_sag(execute):
+    rng = np.random.default_rng(0)
+    q = rng.uniform(-1.5, 1.5, (4, 3))
+    q[:, 2] = [0.0, 0.4, -0.4, 0.8]
+    g = gravity_torque(PAPER, q)
+    assert np.all(np.abs(g[:, 2]) > 1.0) and np.allclose(g[:, :2], 0, atol=1e-9)  # only joint 3 carries load
+    dtype = ambient_dtype()
+    zero, no = jnp.zeros((4, 3), dtype), jnp.zeros((4,), bool)
+    start = jax.vmap(lambda q: arm.observe(arm.reset(arm.build(PAPER, dtype)[1], q)))(jnp.asarray(q, dtype))
+    for braked in (False, True):
+        held = execute(jnp.asarray(q, dtype), zero, primitives.Actuation(jnp.asarray(g, dtype), zero, no | braked))
+        assert np.max(np.asarray(dq.dist(held, start))) < 1e-4
+    sag = execute(jnp.asarray(q, dtype), zero, primitives.Actuation(zero, zero, no))
+    assert np.min(np.asarray(dq.dist(sag, start))) > 0.05
+    braked = execute(jnp.asarray(q, dtype), zero, primitives.Actuation(zero, zero, ~no))
+    creep = np.asarray(dq.dist(braked, start))
+    assert np.all(creep > 1e-3) and np.all(creep < 0.1 * np.asarray(dq.dist(sag, start)))  # the brake slows it
+
+
+def test_a_lift_ramps_the_hold_to_the_new_pose(execute):
+    """The hold plus a lift of G(after) − G(before) leaves a moved arm held at its new pose."""
+    dtype = ambient_dtype()
+    q = jnp.asarray([[0.3, -0.4, 0.5]], dtype)
+    tau = jnp.asarray([[0.0, 0.0, 1.0]], dtype)
+    g0 = gravity_torque(PAPER, np.asarray(q))
+    no = jnp.zeros((1,), bool)
+    lift = jnp.zeros((1, 3), dtype)
+    for _ in range(4):  # the lift the pose it ends at needs, by fixed-point iteration
+        act = primitives.Actuation(jnp.asarray(g0, dtype), lift, no)
+        _, model = arm.build(PAPER, dtype)
+        data = primitives.execute(model, arm.reset(model, q[0]), tau[0], PRIM, PAPER.timestep,
+                                  jax.tree.map(lambda x: x[0], act))
+        lift = jnp.asarray(gravity_torque(PAPER, np.asarray(data.qpos)) - g0, dtype)
+    after = data.replace(qvel=jnp.zeros_like(data.qvel))
+    look = primitives.execute(model, after, jnp.zeros(3, dtype), PRIM, PAPER.timestep,
+                              primitives.Actuation(jnp.asarray(g0[0], dtype) + lift[0], jnp.zeros(3, dtype), no[0]))
+    assert float(dq.dist(arm.observe(look), arm.observe(after))) < 1e-3
+    assert abs(float(data.qpos[2] - q[0, 2])) > 0.1  # it did move
+
+
+def test_the_probe_measures_the_drift_matrix_and_finds_the_hold_in_a_linear_world():
+    """The controller alone, in a world where a braked look drifts by D·(hold − G): after the first
+    look and the n probe looks its hold is G (any D of full rank), and the next look sees no drift."""
+    dtype = ambient_dtype()
+    n = 3
+    cfg = dataclasses.replace(ControllerConfig(), holding="learned", initial_explore=4)
+    ctrl = kmfdq(cfg, n, 10.0)
+    rng = np.random.default_rng(1)
+    d_true = jnp.asarray(rng.normal(size=(6, n)) * 0.01, dtype)
+    g = jnp.asarray([0.4, -1.2, 2.5], dtype)
+    pose = dq.from_rt(jnp.asarray([1.0, 0, 0, 0], dtype), jnp.asarray([0.3, 0.2, 0.1], dtype))
+    target = dq.from_rt(jnp.asarray([0.0, 1, 0, 0], dtype), jnp.asarray([-0.3, 0.2, 0.4], dtype))
+    state = ctrl.init(jax.random.key(0), pose)
+
+    def world(pose, act):
+        y = d_true @ (act.hold - g)  # tangent(rel(pose, after)): rotation in the body frame, translation in the world's
+        return dq.from_rt(quat.mul(dq.rotation(pose), dq.rotation(from_tangent(y))), dq.translation(pose) + 2 * y[3:])
+
+    for _ in range(n + 1):
+        tau, state, decision = ctrl.decide(state, pose, target)
+        act = ctrl.actuation(state)
+        assert bool(act.braked) and np.all(np.asarray(tau) == 0) and not bool(decision.done)
+        after = world(pose, act)
+        state = ctrl.record(state, pose, tau, after)
+        pose = after
+    np.testing.assert_allclose(np.asarray(state.holding.hold), np.asarray(g), atol=2e-3 * float(jnp.max(jnp.abs(g))))
+    np.testing.assert_allclose(np.asarray(state.holding.drift), np.asarray(d_true), rtol=0.05, atol=1e-5)
+    tau, state, _ = ctrl.decide(state, pose, target)  # one more braked look, after the probe's correction
+    act = ctrl.actuation(state)
+    assert bool(act.braked)
+    assert float(jnp.max(jnp.abs(tangent(dq.rel(pose, world(pose, act)))))) < 1e-4
+
+
+def small_gravity_cfg(holding: str) -> SweepConfig:
+    base = SweepConfig()
+    return dataclasses.replace(
+        base, seed=3, arm=dataclasses.replace(base.arm, gravity=True),
+        trials=dataclasses.replace(base.trials, n=4, budget=6),
+        controller=dataclasses.replace(base.controller, holding=holding, memory=48, initial_explore=4,
+                                       reexplore_max=4),
+        run=dataclasses.replace(base.run, chunk=6, lanes=4))
+
+
+def test_on_the_mjx_arm_the_probe_finds_the_gravity_torque_without_the_model():
+    """Six primitives of the learned scheme on the paper arm under gravity (a look, three probe looks,
+    the look after the probe's correction, the first exploratory primitive): at the fifth the hold is
+    within a few percent of the true gravity torque at the pose the arm is at, which the controller
+    never saw."""
+    from kmfdq import sweep, trials
+
+    cfg = small_gravity_cfg("learned")
+    ctrl = registry.build("kmfdq", cfg)
+    assert ctrl.actuation is not None and registry.build("kmfdq", SweepConfig()).actuation is None
+    ro = sweep.programs(cfg, ctrl)
+    d = trials.sample(cfg, jnp.arange(4))
+    setup = rollout.Setup(arm.Variation(d.link_scale, d.link_masses), d.event_at, d.obs_key)
+    targets = ro.fk(setup, d.q_target)
+    carry = ro.start(setup, d.q_start, d.key)
+    q0 = np.asarray(carry.data.qpos)
+    carry, trace, _ = ro.run_chunk(setup, targets, carry, 100)
+    tau = np.asarray(trace.tau)  # (chunk, B, n)
+    assert np.all(tau[:5] == 0) and np.all(np.abs(tau[5]).sum(-1) > 0)  # five braked looks, then it moves
+    q5 = np.asarray(trace.qpos[4])
+    g = gravity_torque(PAPER, q5)
+    assert np.all(np.abs(q5 - q0).max(-1) < 0.15)  # the braked looks let it creep, no more
+    hold = np.asarray(carry.cstate.holding.hold) - np.asarray(carry.cstate.holding.lift)  # before the sixth's lift
+    np.testing.assert_allclose(hold, g, atol=0.05 * np.abs(g).max() + 0.02)
+
+
+def test_rest_metrics_count_only_reached_poses_still_within_sigma():
+    r = {"final_pose": np.tile(np.asarray([1.0, 0, 0, 0, 0, 0, 0, 0], np.float32), (4, 1)),
+         "rest_pose": np.tile(np.asarray([1.0, 0, 0, 0, 0, 0.002, 0, 0], np.float32), (4, 1)),
+         "rest_drift": np.asarray([0.001, 0.001, 0.02, 0.0]), "rest_dist": np.asarray([0.005, 0.02, 0.005, 0.0])}
+    ok = np.asarray([True, True, True, False])
+    m = results.rest_metrics(ok, r, 0.01)
+    assert m["success_rate_held"] == 0.5 and m["held_of_reached"] == pytest.approx(2 / 3)
+    assert m["drift_max"] == 0.02 and m["drift_mm_max"] == pytest.approx(4.0)
