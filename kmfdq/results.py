@@ -46,7 +46,7 @@ def collect(trials, targets, stats, pose, final_dist, traces, summary: dict, lan
     Every argument holds the same n trials: the draws, target poses, the rollout's ``Stats``, final
     poses and their distance to the targets, the traces ``(dist, tau, pose, qpos)`` (n, horizon, ...)
     the controller's ``summary`` (name → (n,)), and ``after``, each trial's ``arm.Change`` after its last event.
-    ``rested`` (under gravity): the poses after the rest at the holding torque (``rollout.REST_S``).
+    ``rested`` (under gravity): the poses after the rest of ``REST_S`` at the holding torque.
     """
     clash = sorted(set(summary) & set(HARNESS_ARRAYS))
     if clash:

@@ -59,6 +59,13 @@ def test_the_gravity_torque_holds_the_arm_and_no_torque_lets_it_sag(execute):
     creep = np.asarray(dq.dist(braked, start))
     assert np.all(creep > 1e-3) and np.all(creep < 0.1 * np.asarray(dq.dist(sag, start)))  # the brake slows it
 
+    _, model = arm.build(PAPER, dtype)
+    rest = jax.jit(jax.vmap(lambda q, h: arm.observe(primitives.rest(model, arm.reset(model, q), h, 1.0, PRIM,
+                                                                       PAPER.timestep))))
+    still = np.asarray(dq.dist(rest(jnp.asarray(q, dtype), jnp.asarray(g, dtype)), start))
+    slid = np.asarray(dq.dist(rest(jnp.asarray(q, dtype), zero), start))
+    assert np.max(still) < 1e-4 and np.min(slid) > 1e-2  # a 1 s rest: held at G, creeping without it
+
 
 def test_a_lift_ramps_the_hold_to_the_new_pose(execute):
     """The hold plus a lift of G(after) − G(before) leaves a moved arm held at its new pose."""
