@@ -367,11 +367,10 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
         last = probing & (hs.probe == n_joints)
         measured = ((probes - hs.base) / jnp.asarray(probe, dtype)[:, None]).T  # (6, n)
         drift = jnp.where(last, measured, hs.drift)
-        fix = -lstsq(drift, jnp.where(last, hs.base, y))
-        fix = jnp.where(last | ~(probing | start), fix, 0)
+        fixed = ~(probing | start) | last  # a correction now: an ordinary look, or the probe's last
+        fix = jnp.where(fixed, -lstsq(drift, jnp.where(last, hs.base, y)), 0)
         hold_ = jnp.clip(hs.hold + fix, -jnp.asarray(limit, dtype), jnp.asarray(limit, dtype))
         mem = state.memory
-        fixed = ~probing & ~start | last
         correct = fixed & (hs.entry >= 0)
         lift = jnp.where(correct, mem.lift.at[jnp.maximum(hs.entry, 0)].add(hold_ - hs.hold), mem.lift)
         looked_ = state._replace(memory=mem._replace(lift=lift), holding=hs._replace(

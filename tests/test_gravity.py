@@ -34,14 +34,18 @@ def gravity_torque(desc: Arm, q: np.ndarray) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def execute():
-    _, model = arm.build(PAPER, ambient_dtype())
+def model():
+    return arm.build(PAPER, ambient_dtype())[1]
+
+
+@pytest.fixture(scope="module")
+def execute(model):
     run = jax.jit(jax.vmap(lambda q, tau, act: arm.observe(primitives.execute(
         model, arm.reset(model, q), tau, PRIM, PAPER.timestep, act)), in_axes=(0, 0, 0)))
     return run
 
 
-def test_the_gravity_torque_holds_the_arm_and_no_torque_lets_it_sag(execute):
+def test_the_gravity_torque_holds_the_arm_and_no_torque_lets_it_sag(model, execute):
     rng = np.random.default_rng(0)
     q = rng.uniform(-1.5, 1.5, (4, 3))
     q[:, 2] = [0.0, 0.4, -0.4, 0.8]
@@ -49,7 +53,7 @@ def test_the_gravity_torque_holds_the_arm_and_no_torque_lets_it_sag(execute):
     assert np.all(np.abs(g[:, 2]) > 1.0) and np.allclose(g[:, :2], 0, atol=1e-9)  # only joint 3 carries load
     dtype = ambient_dtype()
     zero, no = jnp.zeros((4, 3), dtype), jnp.zeros((4,), bool)
-    start = jax.vmap(lambda q: arm.observe(arm.reset(arm.build(PAPER, dtype)[1], q)))(jnp.asarray(q, dtype))
+    start = jax.vmap(lambda q: arm.observe(arm.reset(model, q)))(jnp.asarray(q, dtype))
     for braked in (False, True):
         held = execute(jnp.asarray(q, dtype), zero, primitives.Actuation(jnp.asarray(g, dtype), zero, no | braked))
         assert np.max(np.asarray(dq.dist(held, start))) < 1e-4
@@ -59,7 +63,6 @@ def test_the_gravity_torque_holds_the_arm_and_no_torque_lets_it_sag(execute):
     creep = np.asarray(dq.dist(braked, start))
     assert np.all(creep > 1e-3) and np.all(creep < 0.1 * np.asarray(dq.dist(sag, start)))  # the brake slows it
 
-    _, model = arm.build(PAPER, dtype)
     rest = jax.jit(jax.vmap(lambda q, h: arm.observe(primitives.rest(model, arm.reset(model, q), h, 1.0, PRIM,
                                                                        PAPER.timestep))))
     still = np.asarray(dq.dist(rest(jnp.asarray(q, dtype), jnp.asarray(g, dtype)), start))
@@ -67,7 +70,7 @@ def test_the_gravity_torque_holds_the_arm_and_no_torque_lets_it_sag(execute):
     assert np.max(still) < 1e-4 and np.min(slid) > 1e-2  # a 1 s rest: held at G, creeping without it
 
 
-def test_a_lift_ramps_the_hold_to_the_new_pose(execute):
+def test_a_lift_ramps_the_hold_to_the_new_pose(model):
     """The hold plus a lift of G(after) − G(before) leaves a moved arm held at its new pose."""
     dtype = ambient_dtype()
     q = jnp.asarray([[0.3, -0.4, 0.5]], dtype)
@@ -77,7 +80,6 @@ def test_a_lift_ramps_the_hold_to_the_new_pose(execute):
     lift = jnp.zeros((1, 3), dtype)
     for _ in range(4):  # the lift the pose it ends at needs, by fixed-point iteration
         act = primitives.Actuation(jnp.asarray(g0, dtype), lift, no)
-        _, model = arm.build(PAPER, dtype)
         data = primitives.execute(model, arm.reset(model, q[0]), tau[0], PRIM, PAPER.timestep,
                                   jax.tree.map(lambda x: x[0], act))
         lift = jnp.asarray(gravity_torque(PAPER, np.asarray(data.qpos)) - g0, dtype)
