@@ -430,6 +430,49 @@ class PolygonConfig:
                f"room for every primitive of the run: ≥ initial_explore + targets·(budget + reexplore_max) = {need}")
 
 
+TRACED = ("controller.sigma", "controller.confirm", "controller.explore_scale", "controller.reexplore_count", "controller.reexplore_max",
+          "controller.surprise_ratio", "controller.surprise_min", "controller.probe", "controller.reprobe",
+          "baselines.broyden.damping")
+"""The numeric settings the compiled programs take as per-trial values rather than constants: studies
+that differ only in them (and in ``trials`` and ``seed``, which never reach a program) share one compiled
+program, and a grid's cells share lane batches. Settings that shape arrays or step counts (k, memory,
+the arm, the primitive, ``run.lanes`` and ``run.chunk``) stay compile-time constants, and so do the
+sub-goal caps ``controller.step_cap`` and ``final_cap``: traced, they moved trajectories at float32
+round-off (XLA compiled the step differently: the default study with both traced, the two-device
+program with ``step_cap`` traced; README, Grids)."""
+
+
+def get(cfg: Any, key: str) -> Any:
+    """The value of a dotted key (``controller.sigma``) of a config object."""
+    for name in key.split("."):
+        cfg = getattr(cfg, name)
+    return cfg
+
+
+def is_int(key: str) -> bool:
+    """Whether a dotted key of the study config holds an integer (``controller.confirm``)."""
+    default = get(SweepConfig(), key)
+    return isinstance(default, int) and not isinstance(default, bool)
+
+
+def replace(cfg: Any, values: dict) -> Any:
+    """A copy of a config object with each dotted key set; no validation (values may be traced arrays)."""
+    for key, value in values.items():
+        head, _, rest = key.partition(".")
+        value = replace(getattr(cfg, head), {rest: value}) if rest else value
+        cfg = dataclasses.replace(cfg, **{head: value})
+    return cfg
+
+
+def program_key(cfg: SweepConfig) -> SweepConfig:
+    """What decides a study's compiled programs: the config with every ``TRACED`` setting, the trials, the
+    seed and the checkpoint interval at their defaults. Studies with equal keys run one program."""
+    default = SweepConfig(arm=cfg.arm)
+    reset = {k: get(default, k) for k in TRACED}
+    reset.update(seed=default.seed, trials=default.trials, **{"run.checkpoint_s": default.run.checkpoint_s})
+    return replace(cfg, reset)
+
+
 def _join(prefix: str, name: str) -> str:
     return f"{prefix}.{name}" if prefix else name
 

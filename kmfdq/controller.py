@@ -10,6 +10,9 @@ state that is any pytree (optax's discipline: the harness never looks inside it)
 * ``retarget(state) -> state``, called when a new target is given with the memory kept (polygon)
 * ``actuation(state) -> Actuation``, optional: the holding torque the primitive just decided adds
 
+A :class:`Family` is a controller as a function of its numeric settings, given to the compiled programs
+as traced values (``kmfdq.registry.family`` makes the built-in ones).
+
 What the harness needs to know comes back as data (:class:`Decision`). A model-free controller
 sees only end-effector poses (unit dual quaternions), the target and its own state: this module
 imports the DQ algebra and the regression and nothing of the simulator — the import graph is the
@@ -116,6 +119,23 @@ class Controller(NamedTuple, Generic[S]):
     retarget: Callable[[S], S] = _same  # a new target, memory kept
     explore_max: int = 0
     actuation: Callable[[S], Actuation] | None = None  # None: square waves alone
+
+
+class Family(NamedTuple):
+    """A controller as a function of numeric settings that the harness passes as traced per-trial values
+    (``config.TRACED``), so one compiled program serves every value of them.
+
+    ``build(values)`` takes {dotted key: () array} for each key of ``knobs`` and returns the controller
+    with those settings; it is called inside the harness's programs, once per trial.
+    """
+
+    build: Callable[[dict], Controller]
+    knobs: tuple[str, ...] = ()
+
+    @staticmethod
+    def fixed(ctrl: Controller) -> "Family":
+        """A controller with no traced settings (any user's :class:`Controller`)."""
+        return Family(lambda values: ctrl)
 
 
 class Hold(NamedTuple):

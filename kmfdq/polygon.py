@@ -29,7 +29,7 @@ def run(cfg: PolygonConfig, controller: str = "kmfdq") -> dict:
     ctrl = registry.build(controller, cfg)
     ro = rollout.make_rollout(cfg.arm, cfg.primitive, ctrl, CHUNK, devices=1)  # one trial
     dtype = jnp.zeros(()).dtype
-    arms = rollout.nominal_setup(cfg.arm, 1, dtype)
+    arms = rollout.nominal_setup(cfg.arm, 1, cfg.budget, dtype)
     q0 = jnp.deg2rad(jnp.asarray([cfg.start_deg], dtype))
     key = jax.random.split(jax.random.key(cfg.seed), 1)
     carry = ro.start(arms, q0, key)
@@ -38,10 +38,10 @@ def run(cfg: PolygonConfig, controller: str = "kmfdq") -> dict:
     segments = []
     for target in target_poses(cfg):
         targets = target[None]
-        carry = carry._replace(stats=fresh, cstate=ro.retarget(carry.cstate))
+        carry = carry._replace(stats=fresh, cstate=ro.retarget(arms, carry.cstate))
         traces = []
         while True:
-            carry, trace, _ = ro.run_chunk(arms, targets, carry, cfg.budget)
+            carry, trace, _ = ro.run_chunk(arms, targets, carry)
             traces.append([np.asarray(x)[:, 0] for x in trace])
             if bool(rollout.finished(carry.stats, cfg.budget)[0]):
                 break

@@ -1,30 +1,74 @@
 """Controllers by name: the values of the controller contract that a study can run.
 
-``build(name, cfg)`` makes the named controller from a study config and caches it on the config
-sections it depends on, so studies that differ in other settings (trial count, seed, budget)
-share one controller value and hence one compiled program. ``model_based`` is the one controller
+``build(name, cfg)`` makes the named controller from a study config, with its settings as constants;
+``family(name, cfg)`` makes it as a :class:`~kmfdq.controller.Family` of its numeric settings
+(``config.TRACED``), which the harness passes as traced per-trial values. Both are cached on the
+config sections they depend on (the family on those sections less the traced settings), so studies
+that differ in other settings share one value and hence one compiled program. ``model_based`` is the one controller
 that knows the arm: it gets the *nominal* arm of the config, never a trial's actual one.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 from kmfdq.broyden import broyden
+from kmfdq import config
 from kmfdq.config import CONTROLLERS, BaselinesConfig, ControllerConfig, Primitive
-from kmfdq.controller import Controller, kmf_linear, kmfdq
+from kmfdq.controller import Controller, Family, kmf_linear, kmfdq
 from kmfdq.robot import Arm
 
 
 def build(name: str, cfg) -> Controller:
     """The controller ``name`` (one of ``config.CONTROLLERS``) with the settings of a study config."""
+    _known(name)
+    return _build(name, cfg.controller, cfg.baselines, cfg.arm, cfg.primitive)
+
+
+def family(name: str, cfg) -> Family:
+    """The controller ``name`` as a function of the traced settings (``config.TRACED``) of its sections;
+    ``knobs(family, cfg)`` are their values in ``cfg``."""
+    _known(name)
+    key = config.program_key(cfg)
+    return _family(name, key.controller, key.baselines, cfg.arm, cfg.primitive)
+
+
+def knobs(fam: Family, cfg) -> dict:
+    """{dotted key: value in ``cfg``} of the family's traced settings."""
+    return {k: config.get(cfg, k) for k in fam.knobs}
+
+
+def _known(name: str) -> None:
     if name not in CONTROLLERS:
         raise ValueError(f"unknown controller {name!r}; expected one of {list(CONTROLLERS)}")
-    return _build(name, cfg.controller, cfg.baselines, cfg.arm, cfg.primitive)
+
+
+@functools.lru_cache(maxsize=32)
+def _family(name: str, ctrl: ControllerConfig, baselines: BaselinesConfig, arm: Arm, prim: Primitive) -> Family:
+    names = tuple(k for k in config.TRACED if k.split(".")[0] in ("controller", "baselines"))
+
+    def make(values: dict) -> Controller:
+        sections = config.replace(_Sections(ctrl, baselines), values)
+        return _make(name, sections.controller, sections.baselines, arm, prim)
+
+    return Family(make, names)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Sections:
+    """The config sections a controller reads, for ``config.replace`` by dotted key."""
+
+    controller: ControllerConfig
+    baselines: BaselinesConfig
 
 
 @functools.lru_cache(maxsize=32)
 def _build(name: str, ctrl: ControllerConfig, baselines: BaselinesConfig, arm: Arm, prim: Primitive) -> Controller:
+    return _make(name, ctrl, baselines, arm, prim)
+
+
+def _make(name: str, ctrl: ControllerConfig, baselines: BaselinesConfig, arm: Arm, prim: Primitive) -> Controller:
     # A model-free controller is told the joint count and the torque limits (what the motors accept), no more.
     n, tau = arm.n, arm.torque_limit
     if name == "kmfdq":

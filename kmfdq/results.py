@@ -32,6 +32,21 @@ HARNESS_ARRAYS = ("q_start", "q_target", "link_scale", "link_masses", "target", 
                   "after_joint_offset_rad", "after_tool", "after_tool_quat", "rest_pose", "rest_drift", "rest_dist")
 
 
+TRACES = ("dist_trace", "tau_trace", "pose_trace", "qpos_trace")
+"""The per-primitive arrays (trials, horizon, ...)."""
+
+
+def split(r: dict, sizes: list[int], horizons: list[int]) -> list[dict]:
+    """The arrays of studies run side by side (``sweep.run_cells``): trials in blocks of ``sizes``, each
+    study's traces cut to its own horizon; a scalar (``lane_steps``) is shared."""
+    out, at = [], 0
+    for m, h in zip(sizes, horizons):
+        cut = lambda k, v: v[:, :h] if k in TRACES else v
+        out.append({k: v if v.ndim == 0 else cut(k, v[at:at + m]) for k, v in r.items()})
+        at += m
+    return out
+
+
 def errors(pose, target) -> tuple[np.ndarray, np.ndarray]:
     """Final position error (m) and orientation error (rad) between poses."""
     pos = np.linalg.norm(np.asarray(dq.translation(pose) - dq.translation(target)), axis=-1)

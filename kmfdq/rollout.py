@@ -18,9 +18,9 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from kmfdq import arm, camera, dq, events as events_, primitives
+from kmfdq import arm, camera, config, dq, events as events_, primitives
 from kmfdq.config import Event, ObservationConfig, Primitive
-from kmfdq.controller import Controller
+from kmfdq.controller import Controller, Family
 from kmfdq.results import REST_S
 from kmfdq.robot import Arm
 
@@ -40,11 +40,15 @@ class Stats(NamedTuple):
 
 
 class Setup(NamedTuple):
-    """Per-trial inputs of the programs besides the target (leading axis: trials)."""
+    """Per-trial inputs of the programs besides the target (leading axis: trials). The settings here are
+    traced values, not constants: trials with other budgets or controller settings share a program."""
 
     var: arm.Variation  # (B, n) each: the trial's drawn arm
     event_at: Array  # (B, E) int32: the primitive each event happens at
     obs_key: Array  # (B,) keys of the camera's noise
+    budget: Array  # (B,) int32: control steps the trial may spend
+    sigma: Array  # (B,) the σ a noisy camera's hold is judged by (``controller.sigma``)
+    knobs: Array  # (B, K) the traced settings of the controller family (``config.TRACED``), in its order
 
 
 class Carry(NamedTuple):
@@ -75,11 +79,42 @@ def shard(tree, mesh: Mesh):
     return jax.tree.map(lambda x: jax.device_put(x, spec), tree)
 
 
-def nominal_setup(desc: Arm, b: int, dtype=None) -> Setup:
-    """A Setup of ``b`` trials on the nominal arm, without events or camera noise (one-off runs, tests)."""
+def setup_of(draws, budget, sigma, knobs=None) -> Setup:
+    """The Setup of drawn trials (``trials.Trials``) with a budget, σ and the family's settings (K,) each
+    (one value for all, or one per trial)."""
+    b, dtype = draws.q_start.shape[0], draws.q_start.dtype
+    col = lambda v, dt: jnp.broadcast_to(jnp.asarray(v, dt), (b,))
+    knobs = jnp.zeros((b, 0), dtype) if knobs is None else jnp.broadcast_to(jnp.asarray(knobs, dtype), (b, len(knobs[-1])))
+    return Setup(arm.Variation(draws.link_scale, draws.link_masses), draws.event_at, draws.obs_key,
+                 col(budget, jnp.int32), col(sigma, dtype), knobs)
+
+
+def nominal_setup(desc: Arm, b: int, budget: int, dtype=None) -> Setup:
+    """A Setup of ``b`` trials on the nominal arm with a control ``budget``, without events or camera noise,
+    for a controller without traced settings (one-off runs, tests)."""
     dtype = dtype or jnp.zeros(()).dtype
     var = arm.Variation(jnp.ones((b, desc.n), dtype), jnp.asarray(np.tile(desc.link_masses, (b, 1)), dtype))
-    return Setup(var, jnp.zeros((b, 0), jnp.int32), jax.random.split(jax.random.key(0), b))
+    return Setup(var, jnp.zeros((b, 0), jnp.int32), jax.random.split(jax.random.key(0), b),
+                 jnp.full((b,), budget, jnp.int32), jnp.zeros((b,), dtype), jnp.zeros((b, 0), dtype))
+
+
+FK_BATCH = 16
+"""Trials per call of the FK program (``Rollout.fk``): a vmapped FK rounds differently in a batch of
+1,200 than of 100 (and inside a ``lax.map`` than outside), so a grid's cells, whose trials run together,
+would get other targets than alone. In calls of a fixed size a trial's target does not depend on the rest."""
+
+
+def in_batches(f: Callable, size: int, *xs):
+    """``f`` over the leading axis in calls of exactly ``size`` rows, the last padded with copies of its
+    last row; results concatenated."""
+    b = jax.tree.leaves(xs)[0].shape[0]
+    outs = []
+    for i in range(0, b, size):
+        part = jax.tree.map(lambda x: x[i:i + size], xs)
+        short = size - jax.tree.leaves(part)[0].shape[0]
+        part = jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], short, 0)]), part) if short else part
+        outs.append(f(*part))
+    return jax.tree.map(lambda *y: jnp.concatenate(y)[:b], *outs)
 
 
 def finished(stats: Stats, budget: int) -> Array:
@@ -90,40 +125,48 @@ def finished(stats: Stats, budget: int) -> Array:
 class Rollout(NamedTuple):
     """The jitted pieces of a batched study (all functions of arrays; trial or lane axis first).
 
-    ``setup`` is a :class:`Setup`: the per-trial MJX models are made from it inside each program.
+    ``setup`` is a :class:`Setup`: the per-trial MJX models, budgets and controller settings come from it
+    inside each program.
     Arrays of all trials are sharded over ``mesh`` in contiguous blocks; ``take`` and ``put`` move
     lanes between those and a lane batch by per-device local indices (see ``sweep.run``).
     """
 
     mesh: Mesh
-    controller: Controller
+    controller: Family
     start: Callable  # (setup, q_start, keys) -> Carry at rest at q_start, fresh controller
     fk: Callable  # (setup, q) -> poses of the arms after their events: reachable targets, harness only
-    run_chunk: Callable  # (setup, targets, carry, budget) -> (carry, TraceRow (chunk, B, ...), executed)
+    run_chunk: Callable  # (setup, targets, carry) -> (carry, TraceRow (chunk, B, ...), executed)
     take: Callable  # (tree, idx) -> the lanes idx of every leaf (idx beyond a block: a repeated lane)
     put: Callable  # (tree, idx, lanes) -> tree with lanes written back (idx beyond a block: dropped)
-    summary: Callable  # controller states (B, ...) -> {name: (B,)}, the controller's report
-    retarget: Callable  # controller states (B, ...) -> states for a new target, memory kept
+    summary: Callable  # (setup, controller states (B, ...)) -> {name: (B,)}, the controller's report
+    retarget: Callable  # (setup, controller states (B, ...)) -> states for a new target, memory kept
     rest: Callable  # (setup, carry) -> true poses after REST_S more seconds at the controller's holding torque
 
 
 @functools.lru_cache(maxsize=16)
-def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller, chunk: int, devices: int | None = None,
-                 events: tuple[Event, ...] = (), obs: ObservationConfig = ObservationConfig(),
-                 sigma: float = 0.0) -> Rollout:
+def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller | Family, chunk: int, devices: int | None = None,
+                 events: tuple[Event, ...] = (), obs: ObservationConfig = ObservationConfig()) -> Rollout:
     """The batched rollout of the controller ``ctrl`` on the arm: starts, FK targets, chunks of steps.
 
-    With ``events`` each trial's arm changes at its events' primitives; with a noisy ``obs`` the
-    controller sees the camera's poses, and a trial whose controller holds has reached its target only
-    if its true pose is within ``sigma`` (without noise, holding is reaching).
+    ``ctrl`` is a :class:`~kmfdq.controller.Controller`, or a :class:`~kmfdq.controller.Family` built
+    per trial from the setup's ``knobs``. With ``events`` each trial's arm changes at its events'
+    primitives; with a noisy ``obs`` the controller sees the camera's poses, and a trial whose
+    controller holds has reached its target only if its true pose is within the setup's ``sigma``
+    (without noise, holding is reaching).
 
     ``run_chunk`` advances a batch of lanes by up to ``chunk`` primitives and stops early once all
     of them have finished; a trial stops (frozen, zero torque, its controller state as it was)
-    once its controller holds, it produced a non-finite pose, or it spent ``budget`` control
+    once its controller holds, it produced a non-finite pose, or it spent its budget of control
     steps. Its trace rows after the loop stopped are the frozen values. ``executed`` (one per
     device) is the number of primitives the loop ran. Cached on its (hashable) arguments, so
-    repeated runs of one config reuse the compiled code; the budget is a run-time argument.
+    repeated runs of one config reuse the compiled code.
     """
+    family = ctrl if isinstance(ctrl, Family) else Family.fixed(ctrl)
+
+    def controller(s: Setup) -> Controller:
+        """The trial's controller: the family at the trial's settings (integer ones stored as exact floats)."""
+        exact = lambda k, v: v.astype(jnp.int32) if config.is_int(k) else v
+        return family.build({k: exact(k, s.knobs[i]) for i, k in enumerate(family.knobs)})
     _, base = arm.build(desc)
     dtype = base.body_pos.dtype
     one = jnp.ones((1, desc.n))
@@ -152,19 +195,19 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller, chunk: int, devic
         seen = look(s, pose, 0)
         zero, no = jnp.zeros((), jnp.int32), jnp.zeros((), bool)
         stats = Stats(zero, zero, zero - 1, zero - 1, no, no, zero)
-        return Carry(data, ctrl.init(key, seen), pose, seen, stats)
+        return Carry(data, controller(s).init(key, seen), pose, seen, stats)
 
-    def step_one(model, s: Setup, target, c: Carry, budget):
-        st = c.stats
+    def step_one(model, s: Setup, target, c: Carry):
+        ctrl, st = controller(s), c.stats
         if events:
             model = model_at(s, st.steps)
         tau, decided, decision = ctrl.decide(c.cstate, c.seen, target)
         act = ctrl.actuation(decided) if ctrl.actuation is not None else None
         # Only a trial still running can reach its target: one out of budget (or NaN) that is stepped
         # again because its lane batch goes on must not, or its result would depend on its neighbours.
-        live = ~st.nan & (st.control_steps < budget)
+        live = ~st.nan & (st.control_steps < s.budget)
         held = decision.done & live
-        reached = held if not obs.noisy else held & (dq.dist(c.pose, target) < sigma)
+        reached = held if not obs.noisy else held & (dq.dist(c.pose, target) < s.sigma)
         reached = reached & (st.done_step < 0)
         st = st._replace(done_step=jnp.where(reached, st.steps, st.done_step),
                          done_control_step=jnp.where(reached, st.control_steps, st.done_control_step),
@@ -194,10 +237,14 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller, chunk: int, devic
         return TraceRow(dq.dist(c.pose, target), jnp.zeros_like(c.data.ctrl), c.pose, c.data.qpos)
 
     def start(setup, q, keys):
-        return jax.vmap(start_one)(setup, q, keys)
+        # One trial at a time (a scan): a trial's start is then the same in a batch of any size (a
+        # vmapped MJX forward pass rounds differently in batches of 8 or 16 than of 1 or 100).
+        return local(lambda s, q, k: jax.lax.map(lambda a: start_one(*a), (s, q, k)),
+                     in_specs=(P("trials"),) * 3, out_specs=P("trials"))(setup, q, keys)
 
     def rest(setup, carry):
         def one(s, c):
+            ctrl = controller(s)
             hold = ctrl.actuation(c.cstate).hold if ctrl.actuation is not None else jnp.zeros_like(c.data.ctrl)
             return arm.observe(primitives.rest(model_at(s, c.stats.steps), c.data, hold, REST_S, prim, desc.timestep))
         return jax.vmap(one)(setup, carry)
@@ -206,19 +253,19 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller, chunk: int, devic
         final = lambda s, q: arm.fk(model_at(s, jnp.asarray(events_.NEVER, jnp.int32)), q)
         return jax.vmap(final)(setup, q)
 
-    def chunk_local(setup, targets, carry, budget):
-        step = jax.vmap(step_one, in_axes=(model_axes, 0, 0, 0, None))
+    def chunk_local(setup, targets, carry):
+        step = jax.vmap(step_one, in_axes=(model_axes, 0, 0, 0))
         ms = models(setup)
         rows = jax.vmap(frozen)(targets, carry)
         buf = jax.tree.map(lambda r: jnp.zeros((chunk,) + r.shape, r.dtype), rows)
 
         def cond(s):
             i, c, _ = s
-            return (i < chunk) & jnp.any(~finished(c.stats, budget))
+            return (i < chunk) & jnp.any(~finished(c.stats, setup.budget))
 
         def body(s):
             i, c, buf = s
-            c, row = step(ms, setup, targets, c, budget)
+            c, row = step(ms, setup, targets, c)
             return i + 1, c, jax.tree.map(lambda b, r: b.at[i].set(r), buf, row)
 
         i, carry, buf = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), carry, buf))
@@ -227,9 +274,9 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller, chunk: int, devic
         fill = lambda b, r: jnp.where(after.reshape((chunk,) + (1,) * r.ndim), r[None], b)
         return carry, jax.tree.map(fill, buf, rows), i[None]
 
-    def run_chunk(setup, targets, carry, budget):
-        return local(chunk_local, in_specs=(P("trials"), P("trials"), P("trials"), P()),
-                     out_specs=(P("trials"), P(None, "trials"), P("trials")))(setup, targets, carry, budget)
+    def run_chunk(setup, targets, carry):
+        return local(chunk_local, in_specs=(P("trials"), P("trials"), P("trials")),
+                     out_specs=(P("trials"), P(None, "trials"), P("trials")))(setup, targets, carry)
 
     def take(tree, idx):
         return local(lambda t, i: jax.tree.map(lambda x: x.at[i].get(mode="clip"), t),
@@ -239,6 +286,9 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller, chunk: int, devic
         return local(lambda t, i, v: jax.tree.map(lambda x, y: x.at[i].set(y, mode="drop"), t, v),
                      in_specs=(P("trials"), P("trials"), P("trials")), out_specs=P("trials"))(tree, idx, lanes)
 
-    return Rollout(mesh, ctrl, jax.jit(start), jax.jit(fk), jax.jit(run_chunk, donate_argnums=2),
+    summary = lambda s, c: controller(s).summary(c)
+    retarget = lambda s, c: controller(s).retarget(c)
+    return Rollout(mesh, family, jax.jit(start), functools.partial(in_batches, jax.jit(fk), FK_BATCH),
+                   jax.jit(run_chunk, donate_argnums=2),
                    jax.jit(take), jax.jit(put, donate_argnums=0),
-                   jax.jit(jax.vmap(ctrl.summary)), jax.jit(jax.vmap(ctrl.retarget)), jax.jit(rest))
+                   jax.jit(jax.vmap(summary)), jax.jit(jax.vmap(retarget)), jax.jit(rest))

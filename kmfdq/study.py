@@ -21,7 +21,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from kmfdq import checkpoint, config, hosts, provenance, registry, report, results, rundir, sweep
+from kmfdq import checkpoint, config, hosts, provenance, report, results, rundir, sweep
 from kmfdq import grid as grid_  # (study.grid is the function)
 from kmfdq.config import AdaptationConfig, CompareConfig, SweepConfig
 from kmfdq.controller import Controller
@@ -80,8 +80,7 @@ def run(cfg_or_path: Any, controller: str | Controller | None = None, out: str |
     writes = out is not None and me == 0
     path = rundir.claim(out, "robustness", overwrite, resume) if writes else None
     if controller is None or isinstance(controller, str):
-        name = controller or "kmfdq"
-        ctrl = registry.build(name, cfg)
+        name = ctrl = controller or "kmfdq"  # by name: its numeric settings traced (registry.family)
     else:
         name, ctrl = "custom", controller
     saver = None
@@ -97,17 +96,25 @@ def run(cfg_or_path: Any, controller: str | Controller | None = None, out: str |
         arrays = hosts.gather(local)
     if arrays is None:  # process 0 has the study; this one's block went there
         return Result(cfg, {}, local, None)
+    extra = {"resumed_at_primitive": saver.resumed["meta"]["t"]} if resume else {}
+    result = _finish(cfg, name, arrays, timed, age, path, procs, extra)
+    if path is not None:
+        (path / checkpoint.NAME).unlink(missing_ok=True)
+    return result
+
+
+def _finish(cfg: SweepConfig, name: str, arrays: dict, timed: dict, age, path: Path | None, procs: int = 1,
+            extra: dict | None = None) -> Result:
+    """A study's metrics (with provenance) from its arrays, and its run directory when ``path`` is given."""
     m = {"controller": name, **results.metrics(cfg.trials.budget, arrays, cfg.controller.sigma),
          "wall_s": timed["wall_s"], "devices": sweep.device_count() * procs, "processes": procs,
          "provenance": provenance.collect(rundir.config_yaml(cfg), timed, age)}
-    if resume:
-        m["provenance"]["resumed_at_primitive"] = saver.resumed["meta"]["t"]
+    m["provenance"].update(extra or {})
     if path is not None:
         from kmfdq import plots  # matplotlib only when figures are written
 
         plots.success_curve(cfg, arrays, path / "success.png")
         rundir.save(path, cfg, m, arrays)
-        (path / checkpoint.NAME).unlink(missing_ok=True)
     return Result(cfg, m, arrays, path)
 
 
@@ -134,17 +141,32 @@ def grid(cfg_or_path: Any, sets: list[str] | None = None, controller: str | Cont
          out: str | Path | None = None, progress: bool = True, overwrite: bool = False) -> dict[str, Result]:
     """Runs every cell of a grid config (``kmfdq.grid``: a ``grid:`` section and/or ``--set`` axes).
 
-    Every cell's config is validated before any work. With ``out``: ``out/cells/<cell id>/`` run
-    directories, ``grid.json`` (cell id → settings and metrics), ``grid.md`` (a table) and ``grid.png``.
+    Every cell's config is validated before any work. Cells that differ only in traced settings
+    (``config.TRACED``), trials or seed share one compiled program and run as one rollout, their trials
+    side by side in the same lane batches (``sweep.run_cells``); each cell's arrays are those it gives
+    alone. A cell's ``provenance.time`` is its rollout's, and ``provenance.rollout`` lists the cells that
+    shared it. With ``out``: ``out/cells/<cell id>/`` run directories, ``grid.json`` (cell id → settings
+    and metrics), ``grid.md`` (a table) and ``grid.png``.
     """
     data = _mapping(cfg_or_path)
     cells = grid_.cells(data, sets)
     path = rundir.create(out, "grid", overwrite) if out is not None else None
+    name = controller if isinstance(controller, str) else "kmfdq" if controller is None else "custom"
+    groups: dict = {}
+    for cell in cells:
+        groups.setdefault(config.program_key(cell.config), []).append(cell)
     runs, rows = {}, {}
-    for i, cell in enumerate(cells):
+    for g, group in enumerate(groups.values()):
+        ids = [c.id for c in group]
         if progress:
-            print(f"cell {i + 1}/{len(cells)}: {cell.id}", flush=True)
-        runs[cell.id] = run(cell.config, controller, None if path is None else path / "cells" / cell.id, progress)
+            print(f"rollout {g + 1}/{len(groups)}: {len(ids)} cell(s), {', '.join(ids)}", flush=True)
+        age = provenance.process_age_s()
+        with provenance.timing() as timed:
+            arrays = sweep.run_cells([c.config for c in group], controller, report.Progress() if progress else None)
+        for cell, a in zip(group, arrays):
+            where = None if path is None else rundir.create(path / "cells" / cell.id, "robustness")
+            runs[cell.id] = _finish(cell.config, name, a, timed, age, where, extra={"rollout": ids})
+    for cell in cells:  # in the grid's order
         rows[cell.id] = {"settings": cell.settings, "metrics": runs[cell.id].metrics}
     if path is not None:
         from kmfdq import plots

@@ -20,9 +20,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from kmfdq import arm, checkpoint, dq, events, registry, results, rollout, trials
+from kmfdq import checkpoint, config, dq, events, registry, results, rollout, trials
 from kmfdq.config import SweepConfig
-from kmfdq.controller import Controller
+from kmfdq.controller import Controller, Family
 from kmfdq.rollout import TraceRow
 
 
@@ -31,35 +31,69 @@ def horizon(cfg: SweepConfig, controller: Controller) -> int:
     return cfg.trials.budget + controller.explore_max
 
 
-def programs(cfg: SweepConfig, controller: Controller) -> rollout.Rollout:
+def programs(cfg: SweepConfig, controller: Controller | Family) -> rollout.Rollout:
     """The jitted programs of a study of ``controller`` (cached: studies alike in these settings share them)."""
-    sigma = cfg.controller.sigma if cfg.observation.noisy else 0.0  # the judge of a noisy camera's holds
     return rollout.make_rollout(cfg.arm, cfg.primitive, controller, cfg.run.chunk, events=cfg.events,
-                                obs=cfg.observation, sigma=sigma)
+                                obs=cfg.observation)
 
 
 def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None = None,
-        controller: Controller | None = None, first: int = 0, saver: "Saver | None" = None) -> dict:
+        controller: str | Controller | None = None, first: int = 0, saver: "Saver | None" = None) -> dict:
     """Runs trials ``first … first + cfg.trials.n − 1`` as one batched rollout; per-trial numpy arrays.
 
-    ``controller`` is any :class:`~kmfdq.controller.Controller` (default: KMF-DQ with
-    ``cfg.controller``). Trials are split over the devices in contiguous blocks. Every chunk, each
-    device packs its trials still running into batches of ``cfg.run.lanes`` lanes (empty lanes if it
-    has fewer) and each batch is stepped by the one compiled chunk program, so a trial's trajectory
-    is bit-for-bit the same in every study with the same config, ``lanes`` and device count,
+    ``controller`` is a name of ``config.CONTROLLERS`` (default: KMF-DQ with ``cfg.controller``), whose
+    numeric settings the programs take as traced values (``registry.family``), or any
+    :class:`~kmfdq.controller.Controller`. Trials are split over the devices in contiguous blocks. Every
+    chunk, each device packs its trials still running into batches of ``cfg.run.lanes`` lanes (empty
+    lanes if it has fewer) and each batch is stepped by the one compiled chunk program, so a trial's
+    trajectory is bit-for-bit the same in every study with the same config, ``lanes`` and device count,
     whatever its trial count or the lanes the trial ran in (another device count compiles a
     partitioned program: equal up to float32 round-off). ``progress(step, horizon, finished, n)``
     is called between chunks. With a ``saver`` the state between chunks goes to disk now and then
     (:class:`Saver`), and a run resumed from it continues where it stopped.
     """
-    ctrl = controller or registry.build("kmfdq", cfg)
-    n, budget, h, chunk = cfg.trials.n, cfg.trials.budget, horizon(cfg, ctrl), cfg.run.chunk
-    ro = programs(cfg, ctrl)
+    return _run([cfg], controller, progress, first, saver)[0]
+
+
+def run_cells(cells: list[SweepConfig], controller: str | Controller | None = None,
+              progress: Callable[[int, int, int, int], None] | None = None) -> list[dict]:
+    """Runs several studies that share their programs (equal ``config.program_key``) as one rollout.
+
+    Their trials sit side by side in the same lane batches, each with its own traced settings, budget,
+    seed and trial count. Each study's arrays are those :func:`run` gives it alone, bit for bit (a
+    trial's trajectory does not depend on its neighbours), except ``lane_steps``: the rollout's, shared.
+    """
+    keys = {config.program_key(c) for c in cells}
+    if len(keys) > 1:
+        raise ValueError("run_cells: the studies differ in settings that shape the compiled programs")
+    return _run(list(cells), controller, progress, 0, None)
+
+
+def _run(cells: list[SweepConfig], controller, progress, first: int, saver: "Saver | None") -> list[dict]:
+    cfg = cells[0]  # the programs' settings (every cell's but the traced ones)
+    if controller is None or isinstance(controller, str):
+        name = controller or "kmfdq"
+        fam = registry.family(name, cfg)
+        fixed = [registry.build(name, c) for c in cells]  # for the horizon: explore_max is a number
+        values = [registry.knobs(fam, c) for c in cells]
+    else:
+        fam, fixed, values = controller, [controller] * len(cells), [{}] * len(cells)
+    sizes = [c.trials.n for c in cells]
+    n, h, chunk = sum(sizes), max(horizon(c, k) for c, k in zip(cells, fixed)), cfg.run.chunk
+    ro = programs(cfg, fam)
     ndev = ro.mesh.devices.size
     block = math.ceil(n / ndev)  # trials per device; trial i sits on device i // block
     width = cfg.run.lanes  # per device
-    draws = trials.sample(cfg, first + jnp.arange(block * ndev))
-    setup = rollout.Setup(arm.Variation(draws.link_scale, draws.link_masses), draws.event_at, draws.obs_key)
+    padded = sizes[:-1] + [sizes[-1] + block * ndev - n]  # the last cell's trials pad the last block
+    dtype = jnp.zeros(()).dtype
+    draws = jax.tree.map(lambda *x: jnp.concatenate(x), *(
+        trials.sample(c, first + jnp.arange(m)) for c, m in zip(cells, padded)))
+    column = lambda per_cell, dt: jnp.asarray(np.repeat(np.asarray(per_cell), padded), dt)
+    names = fam.knobs if isinstance(fam, Family) else ()
+    knobs = jnp.asarray(np.repeat(np.asarray([[v[k] for k in names] for v in values], np.float64).reshape(
+        len(cells), len(names)), padded, axis=0), dtype)
+    setup = rollout.setup_of(draws, column([c.trials.budget for c in cells], jnp.int32),
+                             column([c.controller.sigma for c in cells], dtype), knobs)
     # FK on one device, then shard: a trial's target pose does not depend on the device count
     targets = ro.fk(setup, draws.q_target)
     draws, setup, targets = rollout.shard((draws, setup, targets), ro.mesh)
@@ -75,7 +109,7 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
     # (XLA aborts the process after 40 s: the SIGABRT of issue 15).
     lane_steps = lambda: lane_steps0 + width * int(sum(np.asarray(r).sum() for r in ran))
     for t in range(t0, h, chunk):
-        fin = np.asarray(rollout.finished(carry.stats, budget)) | ~real
+        fin = np.asarray(rollout.finished(carry.stats, setup.budget)) | ~real
         if progress:
             progress(t, h, int(fin[:n].sum()), n)
         if fin.all():
@@ -84,13 +118,13 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
             saver.maybe_save(t, carry, host, lane_steps)
         for idx in lane_batches(~fin.reshape(ndev, block), width):
             lane_idx = rollout.shard(jnp.asarray(idx.reshape(-1)), ro.mesh)
-            lane_carry, trace, steps = ro.run_chunk(*ro.take((setup, targets, carry), lane_idx), budget)
+            lane_carry, trace, steps = ro.run_chunk(*ro.take((setup, targets, carry), lane_idx))
             carry = ro.put(carry, lane_idx, lane_carry)
             host.add(t, idx, trace)
             ran.append(steps)
     else:  # the horizon ran out (a trial can not outlast it: horizon() counts every primitive)
         if progress:
-            progress(h, h, int(np.asarray(rollout.finished(carry.stats, budget))[:n].sum()), n)
+            progress(h, h, int(np.asarray(rollout.finished(carry.stats, setup.budget))[:n].sum()), n)
     first_n = lambda tree: jax.tree.map(lambda x: np.asarray(x)[:n], tree)
     pose, target = first_n(carry.pose), first_n(targets)
     final_dist = np.asarray(dq.dist(pose, target))
@@ -98,9 +132,10 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
     rested = first_n(ro.rest(setup, carry)) if cfg.arm.gravity else None
     after = jax.vmap(lambda at: events.change_at(cfg.events, cfg.arm.n, at, events.NEVER, pose.dtype))(
         jnp.asarray(np.asarray(draws.event_at)[:n]))
-    return results.collect(first_n(draws._replace(key=None, obs_key=None)), target, first_n(carry.stats), pose,
-                           final_dist, host.fill(final_dist), first_n(ro.summary(carry.cstate)), lane_steps(),
-                           jax.tree.map(np.asarray, after), rested)
+    r = results.collect(first_n(draws._replace(key=None, obs_key=None)), target, first_n(carry.stats), pose,
+                        final_dist, host.fill(final_dist), first_n(ro.summary(setup, carry.cstate)), lane_steps(),
+                        jax.tree.map(np.asarray, after), rested)
+    return results.split(r, sizes, [horizon(c, k) for c, k in zip(cells, fixed)])
 
 
 def lane_batches(running: np.ndarray, width: int) -> list[np.ndarray]:

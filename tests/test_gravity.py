@@ -145,11 +145,11 @@ def test_on_the_mjx_arm_the_probe_finds_the_gravity_torque_without_the_model():
     assert ctrl.actuation is not None and registry.build("kmfdq", SweepConfig()).actuation is None
     ro = sweep.programs(cfg, ctrl)
     d = trials.sample(cfg, jnp.arange(4))
-    setup = rollout.Setup(arm.Variation(d.link_scale, d.link_masses), d.event_at, d.obs_key)
+    setup = rollout.setup_of(d, 100, cfg.controller.sigma)
     targets = ro.fk(setup, d.q_target)
     carry = ro.start(setup, d.q_start, d.key)
     q0 = np.asarray(carry.data.qpos)
-    carry, trace, _ = ro.run_chunk(setup, targets, carry, 100)
+    carry, trace, _ = ro.run_chunk(setup, targets, carry)
     tau = np.asarray(trace.tau)  # (chunk, B, n)
     assert np.all(tau[:5] == 0) and np.all(np.abs(tau[5]).sum(-1) > 0)  # five braked looks, then it moves
     q5 = np.asarray(trace.qpos[4])

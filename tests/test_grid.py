@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import yaml
 
-from kmfdq import config, errors, grid, study
-from support import SMALL
+from kmfdq import config, errors, grid, registry, study, sweep
+from support import SMALL, TRAJECTORY
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
@@ -55,7 +55,7 @@ def test_bad_grids_are_config_errors_naming_the_key(spec, sets, match):
 
 def test_a_grid_runs_each_cell_as_its_own_study(tmp_path, capsys):
     path = tmp_path / "grid.yaml"
-    # The budget is a run-time argument, so the two cells share the SMALL programs' compile.
+    # The budget is a traced setting, so the two cells run as one rollout of the SMALL programs.
     path.write_text(yaml.safe_dump({**SMALL, "grid": {"axes": {"trials.budget": [10, 30]}}}))
     rows = robustness.main(["--config", str(path), "--out", str(tmp_path / "out")])
     out = tmp_path / "out"
@@ -67,8 +67,44 @@ def test_a_grid_runs_each_cell_as_its_own_study(tmp_path, capsys):
     assert short["success_rate"] <= full["success_rate"]
     for cid in rows:
         assert (out / "cells" / cid / "metrics.json").is_file()
-    # Cell 2 is exactly the plain study with that setting.
-    plain = study.run({**SMALL, "trials": {**SMALL["trials"], "budget": 30}}, progress=False)
-    cell = np.load(out / "cells" / list(rows)[1] / "arrays.npz")
-    np.testing.assert_array_equal(cell["steps"], plain.arrays["steps"])
+    # Each cell is exactly the plain study with its setting, its traces as long as its own horizon.
+    for cid, budget in zip(rows, (10, 30)):
+        assert saved[cid]["metrics"]["provenance"]["rollout"] == list(rows)
+        plain = study.run({**SMALL, "trials": {**SMALL["trials"], "budget": budget}}, progress=False)
+        cell = np.load(out / "cells" / cid / "arrays.npz")
+        for k in TRAJECTORY:
+            np.testing.assert_array_equal(cell[k], plain.arrays[k], err_msg=f"{cid}: {k}")
     assert "| trials.budget |" in capsys.readouterr().out
+
+
+def test_cells_differing_in_traced_settings_share_one_rollout_and_one_compiled_program():
+    """σ, the surprise rule and the re-exploration cap are traced: the four cells of each k run as one
+    rollout of one chunk program; k shapes the arrays, so it makes a rollout and a program of its own.
+    Every cell's trials are those of its plain study, bit for bit."""
+    axes = {"controller.k": [4, 3], "controller.sigma": [0.01, 0.03], "controller.surprise_ratio": [2.0, 0.5],
+            "controller.reexplore_max": [4]}
+    cells = grid.cells({**SMALL, "grid": {"axes": axes}})
+    runs = study.grid({**SMALL, "grid": {"axes": axes}}, progress=False)
+    shared = {cid: r.metrics["provenance"]["rollout"] for cid, r in runs.items()}
+    assert sorted(map(len, shared.values())) == [4] * 8 and len({tuple(v) for v in shared.values()}) == 2
+    for cell in cells:
+        assert cell.id in shared[cell.id]
+        fam = registry.family("kmfdq", cell.config)
+        assert sweep.programs(cell.config, fam).run_chunk._cache_size() == 1  # one compile for its four cells
+    for cell in (cells[3], cells[6]):  # σ 0.03, ratio 0.5 with k = 4; σ 0.03, ratio 2 with k = 3
+        plain = study.run(cell.config, progress=False)
+        for k in TRAJECTORY:
+            np.testing.assert_array_equal(runs[cell.id].arrays[k], plain.arrays[k], err_msg=f"{cell.id}: {k}")
+    # The traced σ is the one used: σ only decides when to hold, so with 0.03 each trial holds where it
+    # first comes within 0.03, no later than it would hold within 0.01.
+    tight, loose = runs[cells[0].id].arrays, runs[cells[2].id].arrays
+    assert np.all(loose["reached"][tight["reached"]])
+    assert np.all(loose["done_step"][tight["reached"]] <= tight["done_step"][tight["reached"]])
+    assert np.any(loose["done_step"][tight["reached"]] < tight["done_step"][tight["reached"]])
+
+
+def test_run_cells_refuses_studies_that_need_different_programs():
+    a, b = (config.from_dict(config.SweepConfig, {**SMALL, "controller": {**SMALL["controller"], "k": k}})
+            for k in (3, 4))
+    with pytest.raises(ValueError, match="shape the compiled programs"):
+        sweep.run_cells([a, b])

@@ -40,17 +40,17 @@ def step():
     dtype = ambient_dtype()
     ctrl = registry.build("model_based", CFG)
     ro = sweep.programs(CFG, ctrl)  # sweep.run's
-    arms = rollout.nominal_setup(CFG.arm, 8, dtype)
+    arms = rollout.nominal_setup(CFG.arm, 8, 1, dtype)  # a budget of one control step
     arms, q, goal = rollout.shard((arms, jnp.asarray(Q, dtype), jnp.asarray(GOAL, dtype)), ro.mesh)
     keys = rollout.shard(jax.random.split(jax.random.key(0), 8), ro.mesh)
     start = ro.start(arms, q, keys)
     init = jax.tree.map(np.asarray, start.cstate)
     noise = jnp.asarray(RNG.uniform(-WARM_START_NOISE, WARM_START_NOISE, (8, 3)), dtype)
     start = start._replace(cstate=start.cstate._replace(q=start.cstate.q + noise))
-    after, trace, _ = ro.run_chunk(arms, ro.fk(arms, goal), start, 1)  # a budget of one control step
+    after, trace, _ = ro.run_chunk(arms, ro.fk(arms, goal), start)
     return dict(init=init, new=jax.tree.map(np.asarray, after.cstate), stats=jax.tree.map(np.asarray, after.stats),
                 tau=np.asarray(trace.tau[0]), moved=np.asarray(mb.wrap(after.data.qpos - q)),
-                summary=ro.summary(after.cstate))
+                summary=ro.summary(arms, after.cstate))
 
 
 def test_ik_recovers_the_joint_angles_of_a_pose(step):
