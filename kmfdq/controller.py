@@ -131,6 +131,7 @@ class Family(NamedTuple):
 
     build: Callable[[dict], Controller]
     knobs: tuple[str, ...] = ()
+    ident: str | None = None  # names the family's code and constant settings (the registry's); None: unnamed
 
     @staticmethod
     def fixed(ctrl: Controller) -> "Family":

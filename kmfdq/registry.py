@@ -52,7 +52,8 @@ def _family(name: str, ctrl: ControllerConfig, baselines: BaselinesConfig, arm: 
         sections = config.replace(_Sections(ctrl, baselines), values)
         return _make(name, sections.controller, sections.baselines, arm, prim)
 
-    return Family(make, names)
+    ident = repr((name, ctrl, baselines, arm, prim))  # what the built programs depend on, as constants
+    return Family(make, names, ident)
 
 
 @dataclasses.dataclass(frozen=True)

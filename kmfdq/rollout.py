@@ -18,7 +18,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from kmfdq import arm, camera, config, dq, events as events_, primitives
+from kmfdq import arm, camera, config, dq, events as events_, primitives, stored
 from kmfdq.config import Event, ObservationConfig, Primitive
 from kmfdq.controller import Controller, Family
 from kmfdq.results import REST_S
@@ -108,15 +108,27 @@ def in_batches(f: Callable, size: int, *xs):
     """``f`` over the leading axis in calls of exactly ``size`` rows, the last padded with copies of its
     last row; results concatenated."""
     b = jax.tree.leaves(xs)[0].shape[0]
-    outs = []
-    for i in range(0, b, size):
-        part = jax.tree.map(lambda x: x[i:i + size], xs)
-        short = size - jax.tree.leaves(part)[0].shape[0]
-        part = jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], short, 0)]), part) if short else part
-        outs.append(f(*part))
-    return jax.tree.map(lambda *y: jnp.concatenate(y)[:b], *outs)
+    padded = _pad(xs, -(-b // size) * size)
+    outs = [f(*_rows(padded, jnp.int32(i), size)) for i in range(0, b, size)]
+    return _join(outs, b)
 
 
+@functools.partial(jax.jit, static_argnums=1)
+def _pad(xs, rows: int):
+    return jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], rows - x.shape[0], 0)]), xs)
+
+
+@functools.partial(jax.jit, static_argnums=2)
+def _rows(xs, start, size: int):
+    return jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, start, size), xs)
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _join(parts, rows: int):
+    return jax.tree.map(lambda *y: jnp.concatenate(y)[:rows], *parts)
+
+
+@jax.jit
 def finished(stats: Stats, budget: int) -> Array:
     """Trials with nothing left to do: reached, failed with NaN, or out of control budget."""
     return stats.held | stats.nan | (stats.control_steps >= budget)
@@ -288,7 +300,17 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller | Family, chunk: i
 
     summary = lambda s, c: controller(s).summary(c)
     retarget = lambda s, c: controller(s).retarget(c)
-    return Rollout(mesh, family, jax.jit(start), functools.partial(in_batches, jax.jit(fk), FK_BATCH),
-                   jax.jit(run_chunk, donate_argnums=2),
-                   jax.jit(take), jax.jit(put, donate_argnums=0),
-                   jax.jit(jax.vmap(summary)), jax.jit(jax.vmap(retarget)), jax.jit(rest))
+    programs = dict(start=jax.jit(start), fk=jax.jit(fk), run_chunk=jax.jit(run_chunk, donate_argnums=2),
+                    take=jax.jit(take), put=jax.jit(put, donate_argnums=0), summary=jax.jit(jax.vmap(summary)),
+                    retarget=jax.jit(jax.vmap(retarget)), rest=jax.jit(rest))
+    if family.ident is not None:  # a named controller: its programs can be kept on disk (kmfdq.stored)
+        key = repr((desc, prim, family.ident, chunk, devices, events, obs))
+        donate = dict(run_chunk=lambda a: _mask(a, 2), put=lambda a: _mask(a, 0))
+        programs = {k: stored.stored(f, k, key, donate.get(k)) for k, f in programs.items()}
+    programs["fk"] = functools.partial(in_batches, programs["fk"], FK_BATCH)
+    return Rollout(mesh, family, **programs)
+
+
+def _mask(args: tuple, i: int) -> list[bool]:
+    """Per flat leaf of ``args``: whether it belongs to argument ``i`` (donated)."""
+    return [j == i for j, a in enumerate(args) for _ in jax.tree.leaves(a)]

@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import os
 import pickle
+import re
 from pathlib import Path
 from typing import Callable
 
@@ -28,10 +29,12 @@ _SOURCE: str | None = None
 
 
 def directory() -> Path | None:
-    """Where stored programs live: ``exported/`` beside JAX's persistent compilation cache; None while
-    that cache is off (then programs are traced as usual)."""
+    """Where stored programs live: ``<cache>-exported/`` beside JAX's persistent compilation cache; None
+    while that cache is off or under ``jax.distributed`` (then programs are traced as usual)."""
     cache = jax.config.jax_compilation_cache_dir
-    return Path(cache).parent / (Path(cache).name + "-exported") if cache else None
+    if not cache or jax.process_count() > 1:  # several processes: each traces (their meshes are their own)
+        return None
+    return Path(cache).parent / (Path(cache).name + "-exported")
 
 
 def source_key() -> str:
@@ -76,6 +79,7 @@ def stored(fn: Callable, name: str, key: str, donate: Callable[[tuple], list[boo
         if store is None:
             return fn(*args)
         leaves, tree = jax.tree.flatten(args)
+        leaves = [x if hasattr(x, "shape") else jnp.asarray(x) for x in leaves]  # a Python number: an array
         sig = (tree, _signature(leaves))
         if sig not in programs:
             programs[sig] = _load_or_export(fn, name, key, args, leaves, tree, store, donate)
@@ -90,7 +94,8 @@ def stored(fn: Callable, name: str, key: str, donate: Callable[[tuple], list[boo
 
 def _load_or_export(fn, name, key, args, leaves, tree, store: Path, donate):
     impls_in = [jax.random.key_impl(x) if _is_key(x) else None for x in leaves]
-    ident = hashlib.sha256(f"{key}|{source_key()}|{tree}|{_signature(leaves)}".encode()).hexdigest()[:24]
+    tree_text = re.sub(r" at 0x[0-9a-f]+", "", repr(tree))  # MJX's contact node prints object addresses
+    ident = hashlib.sha256(f"{key}|{source_key()}|{tree_text}|{_signature(leaves)}".encode()).hexdigest()[:24]
     path = store / f"{name}-{ident}.bin"
     if path.is_file():
         try:

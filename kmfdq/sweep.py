@@ -12,6 +12,7 @@ device; each device packs and steps its own block of trials, with no communicati
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from typing import Callable
@@ -86,8 +87,8 @@ def _run(cells: list[SweepConfig], controller, progress, first: int, saver: "Sav
     width = cfg.run.lanes  # per device
     padded = sizes[:-1] + [sizes[-1] + block * ndev - n]  # the last cell's trials pad the last block
     dtype = jnp.zeros(()).dtype
-    draws = jax.tree.map(lambda *x: jnp.concatenate(x), *(
-        trials.sample(c, first + jnp.arange(m)) for c, m in zip(cells, padded)))
+    draws = [trials.sample(c, np.arange(first, first + m)) for c, m in zip(cells, padded)]
+    draws = draws[0] if len(draws) == 1 else jax.tree.map(lambda *x: jnp.concatenate(x), *draws)
     column = lambda per_cell, dt: jnp.asarray(np.repeat(np.asarray(per_cell), padded), dt)
     names = fam.knobs if isinstance(fam, Family) else ()
     knobs = jnp.asarray(np.repeat(np.asarray([[v[k] for k in names] for v in values], np.float64).reshape(
@@ -127,15 +128,20 @@ def _run(cells: list[SweepConfig], controller, progress, first: int, saver: "Sav
             progress(h, h, int(np.asarray(rollout.finished(carry.stats, setup.budget))[:n].sum()), n)
     first_n = lambda tree: jax.tree.map(lambda x: np.asarray(x)[:n], tree)
     pose, target = first_n(carry.pose), first_n(targets)
-    final_dist = np.asarray(dq.dist(pose, target))
+    final_dist = np.asarray(dq.dist(pose, target))  # op by op, as the metrics always were (a jitted dist rounds otherwise)
     # Under gravity a reached pose must hold: the arm left a while longer at the controller's holding torque.
     rested = first_n(ro.rest(setup, carry)) if cfg.arm.gravity else None
-    after = jax.vmap(lambda at: events.change_at(cfg.events, cfg.arm.n, at, events.NEVER, pose.dtype))(
-        jnp.asarray(np.asarray(draws.event_at)[:n]))
+    after = _after(cfg.events, cfg.arm.n, np.asarray(draws.event_at)[:n], pose.dtype)
     r = results.collect(first_n(draws._replace(key=None, obs_key=None)), target, first_n(carry.stats), pose,
                         final_dist, host.fill(final_dist), first_n(ro.summary(setup, carry.cstate)), lane_steps(),
                         jax.tree.map(np.asarray, after), rested)
     return results.split(r, sizes, [horizon(c, k) for c, k in zip(cells, fixed)])
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 3))
+def _after(evs, n_joints: int, event_at, dtype):
+    """Each trial's arm change after its last event."""
+    return jax.vmap(lambda at: events.change_at(evs, n_joints, at, events.NEVER, dtype))(event_at)
 
 
 def lane_batches(running: np.ndarray, width: int) -> list[np.ndarray]:
