@@ -7,7 +7,6 @@ the batch it runs in.
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
 import jax
@@ -35,14 +34,11 @@ def sample(cfg: SweepConfig, indices: Array, dtype=None) -> Trials:
     """Starts, targets, arm variations, controller keys, event primitives and camera keys of trials ``indices``.
 
     Starts and targets lie within the trials' bounds (by default the arm's joint ranges); a target
-    offset from the start is clipped to the joint ranges when the arm enforces them. One jitted
-    program per config (op by op, its dozens of small programs each cost a cache load at start-up).
+    offset from the start is clipped to the joint ranges when the arm enforces them. Op by op, not
+    jitted: jitted, XLA rounds the spread arithmetic differently (measured: the draws of
+    ``configs/compare_spread.yaml`` changed), and every earlier study's trials would move.
     """
-    return _sample(cfg, indices, dtype or jnp.zeros(()).dtype)
-
-
-@functools.partial(jax.jit, static_argnums=(0, 2))
-def _sample(cfg: SweepConfig, indices: Array, dtype) -> Trials:
+    dtype = dtype or jnp.zeros(()).dtype
     t, a = cfg.trials, cfg.arm
     n = a.n
     b = t.bounds(a)

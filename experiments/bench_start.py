@@ -1,0 +1,80 @@
+"""Start-up cost of a study as a whole process, cold and warm (issue: studies, warm start).
+
+    python experiments/bench_start.py --out runs/bench_start.json
+    python experiments/bench_start.py --baseline-tree /tmp/old --out ...   # the same against another checkout
+
+For each study (the 2-trial, 5-primitive one and the default 100-trial one) it runs
+``experiments/robustness.py`` as a whole process: once on a fresh compilation cache (cold), then
+``--warm`` times on that cache (warm), and reports each wall time with its parts: the process's age
+when the study began (imports), the study's tracing, lowering and XLA (compiles or cache loads, from
+``provenance``), its stepping, and the rest (metrics, figures, the run directory). With
+``--baseline-tree`` the same commands run on that checkout's code too, in the same run, and the warm
+ratios are this tree's over the baseline's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+STUDIES = {"tiny": {"trials": {"n": 2, "budget": 5}}, "default": None}
+
+
+def once(tree: Path, cfg: Path, out: Path, cache: Path) -> dict:
+    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(cache), "PYTHONPATH": str(tree)}
+    t = time.perf_counter()
+    subprocess.run([sys.executable, str(tree / "experiments" / "robustness.py"), "--config", str(cfg), "--out", str(out)],
+                   check=True, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tree)
+    wall = time.perf_counter() - t
+    m = json.loads((out / "metrics.json").read_text())
+    tm = m["provenance"]["time"]
+    imports = tm["process_age_at_start_s"] or 0.0
+    return dict(wall_s=wall, imports_s=imports, trace_s=tm["trace_s"], lower_s=tm["lower_s"], xla_s=tm["xla_s"],
+                run_s=tm["run_s"], compiles=tm["compiles"], rest_s=wall - imports - tm["wall_s"],
+                success_rate=m["success_rate"], steps_median=m["steps_median"])
+
+
+def measure(tree: Path, warm: int, tmp: Path) -> dict:
+    res = {}
+    for name, data in STUDIES.items():
+        cfg = tree / "configs" / "robustness.yaml"
+        if data is not None:
+            cfg = tmp / f"{name}.yaml"
+            cfg.write_text(json.dumps(data))
+        cache = tmp / f"cache-{name}"
+        runs = [once(tree, cfg, tmp / f"{name}-{i}", cache) for i in range(warm + 1)]
+        res[name] = dict(cold=runs[0], warm=runs[1:], warm_median_s=statistics.median(r["wall_s"] for r in runs[1:]))
+    return res
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--warm", type=int, default=3, help="warm runs per study")
+    ap.add_argument("--baseline-tree", default=None, help="another checkout to measure beside this one")
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args(argv)
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        trees = {"this": ROOT} | ({"baseline": Path(args.baseline_tree).resolve()} if args.baseline_tree else {})
+        for label, tree in trees.items():
+            (Path(tmp) / label).mkdir()
+            out[label] = measure(tree, args.warm, Path(tmp) / label)
+    if "baseline" in out:
+        out["warm_ratio"] = {k: out["this"][k]["warm_median_s"] / out["baseline"][k]["warm_median_s"] for k in STUDIES}
+    print(json.dumps(out, indent=2))
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
+    return out
+
+
+if __name__ == "__main__":
+    main()
