@@ -7,7 +7,8 @@ cores by default (``--host-devices N`` to choose; see ``kmfdq/host_devices.py`` 
 baseline instead of KMF-DQ on the same trials. A run checkpoints into its run directory; after a
 kill or Ctrl-C, the same command with ``--resume`` continues it. ``--set KEY=VALUE`` changes one
 setting; ``--set KEY=V1,V2,...`` (or a ``grid:`` section in the config, ``kmfdq/grid.py``) runs a grid,
-one study per cell, into ``<out>/cells/`` with ``grid.json``, ``grid.md`` and ``grid.png``.
+one study per cell, into ``<out>/cells/`` with ``grid.json``, ``grid.md`` and ``grid.png``; cells that
+differ only in traced settings run as one rollout of one compiled program.
 ``--coordinator HOST:PORT --num-processes N --process-id I`` (one command per process) splits the
 trials over N processes (``jax.distributed``; ``kmfdq/hosts.py``): process 0 writes the run directory.
 """

@@ -10,7 +10,8 @@
 Each axis is a dotted key of the study config and a non-empty list of values. Every cell's config is
 built and validated before any work, so an unknown key, an empty list, a value of the wrong type or
 a ``zip`` of lists of different lengths stops at once with a ConfigError naming it. Each cell is an
-ordinary study (its own run directory under ``cells/``); cells compile separately.
+ordinary study (its own run directory under ``cells/``); cells that differ only in traced settings
+(``config.TRACED``) run together as one rollout of one compiled program (``kmfdq.study.grid``).
 """
 
 from __future__ import annotations

@@ -89,6 +89,8 @@ def stored(fn: Callable, name: str, key: str, donate: Callable[[tuple], list[boo
         flat = [jax.random.wrap_key_data(x, impl=impl) if impl else x for x, impl in zip(flat, keys_out)]
         return jax.tree.unflatten(out_tree, flat)
 
+    # as jit's: how many programs (input structures, shapes and shardings) it holds
+    call._cache_size = lambda: len(programs) if programs else fn._cache_size()
     return call
 
 

@@ -51,7 +51,7 @@ def test_a_stored_program_is_exported_once_and_then_loaded_with_the_same_results
     other(pair(), 2.0)
     assert len(traces) == 2 and len(list(store.glob("step-*.bin"))) == 2  # another key: its own program
     other(Pair(jax.random.key(1), jnp.ones((4, 2))), 2.0)
-    assert len(traces) == 3  # other shapes: their own program too
+    assert len(traces) == 3 and other._cache_size() == 2  # other shapes: their own program too
 
 
 def test_a_damaged_file_is_exported_afresh(store):
