@@ -46,10 +46,10 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
     numeric settings the programs take as traced values (``registry.family``), or any
     :class:`~kmfdq.controller.Controller`. Trials are split over the devices in contiguous blocks. Every
     chunk, each device packs its trials still running into batches of ``cfg.run.lanes`` lanes (empty
-    lanes if it has fewer) and each batch is stepped by the one compiled chunk program, so a trial's
-    trajectory is bit-for-bit the same in every study with the same config, ``lanes`` and device count,
-    whatever its trial count or the lanes the trial ran in (another device count compiles a
-    partitioned program: equal up to float32 round-off). ``progress(step, horizon, finished, n)``
+    lanes if it has fewer) and each batch is stepped by the one compiled chunk program, so a study with
+    the same config, ``lanes`` and device count gives the same arrays on every run. A trial's trajectory
+    can still differ at float32 round-off with the lane positions packing gives it (README,
+    Reproducibility); another device count compiles a partitioned program, equal up to round-off too. ``progress(step, horizon, finished, n)``
     is called between chunks. With a ``saver`` the state between chunks goes to disk now and then
     (:class:`Saver`), and a run resumed from it continues where it stopped.
     """
@@ -61,8 +61,9 @@ def run_cells(cells: list[SweepConfig], controller: str | Controller | None = No
     """Runs several studies that share their programs (equal ``config.program_key``) as one rollout.
 
     Their trials sit side by side in the same lane batches, each with its own traced settings, budget,
-    seed and trial count. Each study's arrays are those :func:`run` gives it alone, bit for bit (a
-    trial's trajectory does not depend on its neighbours), except ``lane_steps``: the rollout's, shared.
+    seed and trial count. Each study's draws, starts and targets are those :func:`run` gives it alone;
+    its trajectories are too up to float32 round-off, which the lane positions packing gives a trial can
+    move (README, Reproducibility). ``lane_steps`` is the rollout's, shared.
     """
     keys = {config.program_key(c) for c in cells}
     if len(keys) > 1:

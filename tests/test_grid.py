@@ -80,7 +80,8 @@ def test_a_grid_runs_each_cell_as_its_own_study(tmp_path, capsys):
 def test_cells_differing_in_traced_settings_share_one_rollout_and_one_compiled_program():
     """σ, the surprise rule and the re-exploration cap are traced: the four cells of each k run as one
     rollout of one chunk program; k shapes the arrays, so it makes a rollout and a program of its own.
-    Every cell's trials are those of its plain study, bit for bit."""
+    Here every cell's trials are those of its plain study, bit for bit (in general only up to float32
+    round-off from the lane positions a trial gets: README, Reproducibility)."""
     axes = {"controller.k": [4, 3], "controller.sigma": [0.01, 0.03], "controller.surprise_ratio": [2.0, 0.5],
             "controller.reexplore_max": [4]}
     cells = grid.cells({**SMALL, "grid": {"axes": axes}})
