@@ -27,7 +27,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from kmfdq import config, grid, rundir  # noqa: E402  (no JAX work in this process)
+from kmfdq import cli, config, grid, rundir  # noqa: E402  (no JAX work in this process)
 
 SKIP = {"lane_steps"}  # the grid's rollout counts the lane-steps of all its cells together
 
@@ -45,6 +45,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--config", default=str(ROOT / "configs/grids/numeric.yaml"), help="a grid config")
     ap.add_argument("--out", default=None, help="write the figures as JSON here")
     args = ap.parse_args(argv)
+    out_path = cli.out_file(args.out)  # a bad --out stops before any work
     cells = grid.cells(config.read(args.config))
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -77,9 +78,7 @@ def main(argv: list[str] | None = None) -> dict:
         success_rates={cid: r["metrics"]["success_rate"] for cid, r in rows.items()},
     )
     print(json.dumps(out, indent=2))
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
+    cli.write_json(out_path, out)
     return out
 
 

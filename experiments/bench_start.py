@@ -25,6 +25,10 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from kmfdq import cli  # noqa: E402  (no JAX work in this process)
+
 STUDIES = {"tiny": {"trials": {"n": 2, "budget": 5}}, "default": None}
 
 
@@ -61,6 +65,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--baseline-tree", default=None, help="another checkout to measure beside this one")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
+    out_path = cli.out_file(args.out)  # a bad --out stops before any work
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         trees = {"this": ROOT} | ({"baseline": Path(args.baseline_tree).resolve()} if args.baseline_tree else {})
@@ -70,9 +75,7 @@ def main(argv: list[str] | None = None) -> dict:
     if "baseline" in out:
         out["warm_ratio"] = {k: out["this"][k]["warm_median_s"] / out["baseline"][k]["warm_median_s"] for k in STUDIES}
     print(json.dumps(out, indent=2))
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
+    cli.write_json(out_path, out)
     return out
 
 
