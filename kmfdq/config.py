@@ -430,8 +430,8 @@ class PolygonConfig:
                f"room for every primitive of the run: ≥ initial_explore + targets·(budget + reexplore_max) = {need}")
 
 
-TRACED = ("controller.sigma", "controller.confirm", "controller.explore_scale", "controller.reexplore_count", "controller.reexplore_max",
-          "controller.surprise_ratio", "controller.surprise_min", "controller.probe", "controller.reprobe",
+TRACED = ("controller.sigma", "controller.confirm", "controller.explore_scale", "controller.reexplore_count",
+          "controller.reexplore_max", "controller.surprise_ratio", "controller.surprise_min", "controller.probe", "controller.reprobe",
           "baselines.broyden.damping")
 """The numeric settings the compiled programs take as per-trial values rather than constants: studies
 that differ only in them (and in ``trials`` and ``seed``, which never reach a program) share one compiled

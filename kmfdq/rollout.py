@@ -84,7 +84,8 @@ def setup_of(draws, budget, sigma, knobs=None) -> Setup:
     (one value for all, or one per trial)."""
     b, dtype = draws.q_start.shape[0], draws.q_start.dtype
     col = lambda v, dt: jnp.broadcast_to(jnp.asarray(v, dt), (b,))
-    knobs = jnp.zeros((b, 0), dtype) if knobs is None else jnp.broadcast_to(jnp.asarray(knobs, dtype), (b, len(knobs[-1])))
+    knobs = jnp.zeros((b, 0), dtype) if knobs is None else jnp.asarray(knobs, dtype)
+    knobs = jnp.broadcast_to(knobs, (b, knobs.shape[-1]))
     return Setup(arm.Variation(draws.link_scale, draws.link_masses), draws.event_at, draws.obs_key,
                  col(budget, jnp.int32), col(sigma, dtype), knobs)
 
@@ -179,6 +180,7 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller | Family, chunk: i
         """The trial's controller: the family at the trial's settings (integer ones stored as exact floats)."""
         exact = lambda k, v: v.astype(jnp.int32) if config.is_int(k) else v
         return family.build({k: exact(k, s.knobs[i]) for i, k in enumerate(family.knobs)})
+
     _, base = arm.build(desc)
     dtype = base.body_pos.dtype
     one = jnp.ones((1, desc.n))
@@ -250,7 +252,7 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller | Family, chunk: i
 
     def start(setup, q, keys):
         # One trial at a time (a scan): a trial's start is then the same in a batch of any size (a
-        # vmapped MJX forward pass rounds differently in batches of 8 or 16 than of 1 or 100).
+        # vmapped MJX forward pass rounded the start pose differently in a batch of 16 than of 8 or 100).
         return local(lambda s, q, k: jax.lax.map(lambda a: start_one(*a), (s, q, k)),
                      in_specs=(P("trials"),) * 3, out_specs=P("trials"))(setup, q, keys)
 

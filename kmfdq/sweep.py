@@ -49,8 +49,8 @@ def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None 
     lanes if it has fewer) and each batch is stepped by the one compiled chunk program, so a study with
     the same config, ``lanes`` and device count gives the same arrays on every run. A trial's trajectory
     can still differ at float32 round-off with the lane positions packing gives it (README,
-    Reproducibility); another device count compiles a partitioned program, equal up to round-off too. ``progress(step, horizon, finished, n)``
-    is called between chunks. With a ``saver`` the state between chunks goes to disk now and then
+    Reproducibility); another device count compiles a partitioned program, equal up to round-off too.
+    ``progress(step, horizon, finished, n)`` is called between chunks. With a ``saver`` the state between chunks goes to disk now and then
     (:class:`Saver`), and a run resumed from it continues where it stopped.
     """
     return _run([cfg], controller, progress, first, saver)[0]
@@ -129,7 +129,7 @@ def _run(cells: list[SweepConfig], controller, progress, first: int, saver: "Sav
             progress(h, h, int(np.asarray(rollout.finished(carry.stats, setup.budget))[:n].sum()), n)
     first_n = lambda tree: jax.tree.map(lambda x: np.asarray(x)[:n], tree)
     pose, target = first_n(carry.pose), first_n(targets)
-    final_dist = np.asarray(dq.dist(pose, target))  # op by op, as the metrics always were (a jitted dist rounds otherwise)
+    final_dist = np.asarray(dq.dist(pose, target))  # op by op: jitted, dq.dist rounds the errors otherwise
     # Under gravity a reached pose must hold: the arm left a while longer at the controller's holding torque.
     rested = first_n(ro.rest(setup, carry)) if cfg.arm.gravity else None
     after = _after(cfg.events, cfg.arm.n, np.asarray(draws.event_at)[:n], pose.dtype)
