@@ -78,21 +78,18 @@ def test_a_grid_runs_each_cell_as_its_own_study(tmp_path, capsys):
 
 
 def test_cells_differing_in_traced_settings_share_one_rollout_and_one_compiled_program():
-    """σ, the surprise rule and the re-exploration cap are traced: the four cells of each k run as one
-    rollout of one chunk program; k shapes the arrays, so it makes a rollout and a program of its own.
+    """σ, the surprise rule and the re-exploration cap are traced: the four cells run as one rollout of
+    one chunk program (settings that shape arrays make rollouts of their own: ``run_cells`` below).
     Here every cell's trials are those of its plain study, bit for bit (in general only up to float32
     round-off from the lane positions a trial gets: README, Reproducibility)."""
-    axes = {"controller.k": [4, 3], "controller.sigma": [0.01, 0.03], "controller.surprise_ratio": [2.0, 0.5],
-            "controller.reexplore_max": [4]}
+    axes = {"controller.sigma": [0.01, 0.03], "controller.surprise_ratio": [2.0, 0.5], "controller.reexplore_max": [4]}
     cells = grid.cells({**SMALL, "grid": {"axes": axes}})
     runs = study.grid({**SMALL, "grid": {"axes": axes}}, progress=False)
-    shared = {cid: r.metrics["provenance"]["rollout"] for cid, r in runs.items()}
-    assert sorted(map(len, shared.values())) == [4] * 8 and len({tuple(v) for v in shared.values()}) == 2
-    for cell in cells:
-        assert cell.id in shared[cell.id]
-        fam = registry.family("kmfdq", cell.config)
-        assert sweep.programs(cell.config, fam).run_chunk._cache_size() == 1  # one compile for its four cells
-    for cell in (cells[3], cells[6]):  # σ 0.03, ratio 0.5 with k = 4; σ 0.03, ratio 2 with k = 3
+    ids = [c.id for c in cells]
+    assert all(r.metrics["provenance"]["rollout"] == ids for r in runs.values())
+    fam = registry.family("kmfdq", cells[0].config)
+    assert sweep.programs(cells[0].config, fam).run_chunk._cache_size() == 1  # one compile for the four cells
+    for cell in (cells[3],):  # σ 0.03, ratio 0.5
         plain = study.run(cell.config, progress=False)
         for k in TRAJECTORY:
             np.testing.assert_array_equal(runs[cell.id].arrays[k], plain.arrays[k], err_msg=f"{cell.id}: {k}")
