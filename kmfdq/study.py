@@ -145,8 +145,9 @@ def grid(cfg_or_path: Any, sets: list[str] | None = None, controller: str | Cont
     (``config.TRACED``), trials or seed share one compiled program and run as one rollout, their trials
     side by side in the same lane batches (``sweep.run_cells``); each cell's trials are those it runs
     alone (up to float32 round-off from the lane positions they get). A cell's ``provenance.time`` is
-    its rollout's, and ``provenance.rollout`` lists the cells that shared it. With ``out``: ``out/cells/<cell id>/`` run directories, ``grid.json`` (cell id → settings
-    and metrics), ``grid.md`` (a table) and ``grid.png``.
+    its rollout's, and ``provenance.rollout`` lists the cells that shared it. With ``out``:
+    ``out/cells/<cell id>/`` run directories, ``grid.json`` (cell id → settings and metrics),
+    ``grid.md`` (a table) and ``grid.png``.
     """
     data = _mapping(cfg_or_path)
     cells = grid_.cells(data, sets)
