@@ -80,7 +80,8 @@ def stored(fn: Callable, name: str, key: str, donate: Callable[[tuple], list[boo
             return fn(*args)
         leaves, tree = jax.tree.flatten(args)
         leaves = [x if hasattr(x, "shape") else jnp.asarray(x) for x in leaves]  # a Python number: an array
-        sig = (tree, _signature(leaves))
+        # per call (the chunk loop's hot path): hashable avals and shardings, no hashing of reprs
+        sig = (tree, tuple((x.shape, x.dtype, getattr(x, "sharding", None)) for x in leaves))
         if sig not in programs:
             programs[sig] = _load_or_export(fn, name, key, args, leaves, tree, store, donate)
         run, out_tree, keys_out = programs[sig]

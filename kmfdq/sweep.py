@@ -80,8 +80,8 @@ def _run(cells: list[SweepConfig], controller, progress, first: int, saver: "Sav
         values = [registry.knobs(fam, c) for c in cells]
     else:
         fam, fixed, values = controller, [controller] * len(cells), [{}] * len(cells)
-    sizes = [c.trials.n for c in cells]
-    n, h, chunk = sum(sizes), max(horizon(c, k) for c, k in zip(cells, fixed)), cfg.run.chunk
+    sizes, horizons = [c.trials.n for c in cells], [horizon(c, k) for c, k in zip(cells, fixed)]
+    n, h, chunk = sum(sizes), max(horizons), cfg.run.chunk
     ro = programs(cfg, fam)
     ndev = ro.mesh.devices.size
     block = math.ceil(n / ndev)  # trials per device; trial i sits on device i // block
@@ -90,10 +90,10 @@ def _run(cells: list[SweepConfig], controller, progress, first: int, saver: "Sav
     dtype = jnp.zeros(()).dtype
     draws = [trials.sample(c, np.arange(first, first + m)) for c, m in zip(cells, padded)]
     draws = draws[0] if len(draws) == 1 else jax.tree.map(lambda *x: jnp.concatenate(x), *draws)
-    column = lambda per_cell, dt: jnp.asarray(np.repeat(np.asarray(per_cell), padded), dt)
+    column = lambda per_cell, dt: jnp.asarray(np.repeat(np.asarray(per_cell), padded, axis=0), dt)  # cell → trials
     names = fam.knobs if isinstance(fam, Family) else ()
-    knobs = jnp.asarray(np.repeat(np.asarray([[v[k] for k in names] for v in values], np.float64).reshape(
-        len(cells), len(names)), padded, axis=0), dtype)
+    knobs = column(np.asarray([[v[k] for k in names] for v in values], np.float64).reshape(len(cells), len(names)),
+                   dtype)
     setup = rollout.setup_of(draws, column([c.trials.budget for c in cells], jnp.int32),
                              column([c.controller.sigma for c in cells], dtype), knobs)
     # FK on one device, then shard: a trial's target pose does not depend on the device count
@@ -136,7 +136,7 @@ def _run(cells: list[SweepConfig], controller, progress, first: int, saver: "Sav
     r = results.collect(first_n(draws._replace(key=None, obs_key=None)), target, first_n(carry.stats), pose,
                         final_dist, host.fill(final_dist), first_n(ro.summary(setup, carry.cstate)), lane_steps(),
                         jax.tree.map(np.asarray, after), rested)
-    return results.split(r, sizes, [horizon(c, k) for c, k in zip(cells, fixed)])
+    return results.split(r, sizes, horizons)
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1, 3))
