@@ -40,9 +40,15 @@ def model():
 
 @pytest.fixture(scope="module")
 def execute(model):
-    run = jax.jit(jax.vmap(lambda q, tau, act: arm.observe(primitives.execute(
-        model, arm.reset(model, q), tau, PRIM, PAPER.timestep, act)), in_axes=(0, 0, 0)))
-    return run
+    """One program for the module: from rest at q (B, n), a primitive with an actuation → (the start
+    pose, the pose after, the joint angles after)."""
+
+    def one(q, tau, act):
+        start = arm.reset(model, q)
+        after = primitives.execute(model, start, tau, PRIM, PAPER.timestep, act)
+        return arm.observe(start), arm.observe(after), after.qpos
+
+    return jax.jit(jax.vmap(one))
 
 
 def test_the_gravity_torque_holds_the_arm_and_no_torque_lets_it_sag(model, execute):
@@ -53,13 +59,13 @@ def test_the_gravity_torque_holds_the_arm_and_no_torque_lets_it_sag(model, execu
     assert np.all(np.abs(g[:, 2]) > 1.0) and np.allclose(g[:, :2], 0, atol=1e-9)  # only joint 3 carries load
     dtype = ambient_dtype()
     zero, no = jnp.zeros((4, 3), dtype), jnp.zeros((4,), bool)
-    start = jax.vmap(lambda q: arm.observe(arm.reset(model, q)))(jnp.asarray(q, dtype))
+    start, _, _ = execute(jnp.asarray(q, dtype), zero, primitives.Actuation(zero, zero, no))
     for braked in (False, True):
-        held = execute(jnp.asarray(q, dtype), zero, primitives.Actuation(jnp.asarray(g, dtype), zero, no | braked))
+        held = execute(jnp.asarray(q, dtype), zero, primitives.Actuation(jnp.asarray(g, dtype), zero, no | braked))[1]
         assert np.max(np.asarray(dq.dist(held, start))) < 1e-4
-    sag = execute(jnp.asarray(q, dtype), zero, primitives.Actuation(zero, zero, no))
+    sag = execute(jnp.asarray(q, dtype), zero, primitives.Actuation(zero, zero, no))[1]
     assert np.min(np.asarray(dq.dist(sag, start))) > 0.05
-    braked = execute(jnp.asarray(q, dtype), zero, primitives.Actuation(zero, zero, ~no))
+    braked = execute(jnp.asarray(q, dtype), zero, primitives.Actuation(zero, zero, ~no))[1]
     creep = np.asarray(dq.dist(braked, start))
     assert np.all(creep > 1e-3) and np.all(creep < 0.1 * np.asarray(dq.dist(sag, start)))  # the brake slows it
 
@@ -70,24 +76,22 @@ def test_the_gravity_torque_holds_the_arm_and_no_torque_lets_it_sag(model, execu
     assert np.max(still) < 1e-4 and np.min(slid) > 1e-2  # a 1 s rest: held at G, creeping without it
 
 
-def test_a_lift_ramps_the_hold_to_the_new_pose(model):
-    """The hold plus a lift of G(after) − G(before) leaves a moved arm held at its new pose."""
+def test_a_lift_ramps_the_hold_to_the_new_pose(execute):
+    """The hold plus a lift of G(after) − G(before) leaves a moved arm held at its new pose (the module's
+    one execute program, four poses)."""
     dtype = ambient_dtype()
-    q = jnp.asarray([[0.3, -0.4, 0.5]], dtype)
-    tau = jnp.asarray([[0.0, 0.0, 1.0]], dtype)
+    q = jnp.asarray([[0.3, -0.4, 0.5], [-1.0, 0.8, -0.3], [2.0, 0.2, 1.2], [0.0, -1.0, -0.9]], dtype)
+    tau = jnp.asarray([[0.0, 0.0, 1.0], [0.5, 0.0, -1.0], [0.0, 1.0, 1.0], [-1.0, 0.0, 1.0]], dtype)
     g0 = gravity_torque(PAPER, np.asarray(q))
-    no = jnp.zeros((1,), bool)
-    lift = jnp.zeros((1, 3), dtype)
+    no = jnp.zeros((4,), bool)
+    lift = jnp.zeros((4, 3), dtype)
     for _ in range(4):  # the lift the pose it ends at needs, by fixed-point iteration
-        act = primitives.Actuation(jnp.asarray(g0, dtype), lift, no)
-        data = primitives.execute(model, arm.reset(model, q[0]), tau[0], PRIM, PAPER.timestep,
-                                  jax.tree.map(lambda x: x[0], act))
-        lift = jnp.asarray(gravity_torque(PAPER, np.asarray(data.qpos)) - g0, dtype)
-    after = data.replace(qvel=jnp.zeros_like(data.qvel))
-    look = primitives.execute(model, after, jnp.zeros(3, dtype), PRIM, PAPER.timestep,
-                              primitives.Actuation(jnp.asarray(g0[0], dtype) + lift[0], jnp.zeros(3, dtype), no[0]))
-    assert float(dq.dist(arm.observe(look), arm.observe(after))) < 1e-3
-    assert abs(float(data.qpos[2] - q[0, 2])) > 0.1  # it did move
+        _, _, after = execute(q, tau, primitives.Actuation(jnp.asarray(g0, dtype), lift, no))
+        lift = jnp.asarray(gravity_torque(PAPER, np.asarray(after)) - g0, dtype)
+    # from rest where it ended, no wave, at the hold plus the lift: it stays
+    moved, still, _ = execute(after, jnp.zeros_like(tau), primitives.Actuation(jnp.asarray(g0, dtype) + lift, 0 * lift, no))
+    assert np.max(np.asarray(dq.dist(still, moved))) < 1e-3
+    assert np.all(np.abs(np.asarray(after - q)).max(-1) > 0.1)  # it did move
 
 
 def test_the_probe_measures_the_drift_matrix_and_finds_the_hold_in_a_linear_world():

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from kmfdq import hosts
+from kmfdq import hosts, study
 
 from support import SMALL
 
@@ -40,16 +40,14 @@ def cli(args, **kw):
 def test_two_processes_give_the_trials_of_one(tmp_path):
     cfg = tmp_path / "small.yaml"
     cfg.write_text(yaml.safe_dump(SMALL))  # the harness tests' programs: compiled once, cached
-    one = cli(["--config", str(cfg), "--out", str(tmp_path / "one")])
-    out1 = one.communicate(timeout=600)[0]
-    assert one.returncode == 0, out1[-3000:]
+    a = study.run(str(cfg), progress=False).arrays  # one process (this one, one device)
     group = ["--coordinator", f"127.0.0.1:{free_port()}", "--num-processes", "2"]
     procs = [cli(["--config", str(cfg), "--out", str(tmp_path / "two"), *group, "--process-id", str(i)])
              for i in (0, 1)]
     outs = [p.communicate(timeout=600)[0] for p in procs]
     assert [p.returncode for p in procs] == [0, 0], [o[-3000:] for o in outs]
     assert "in 2 process(es)" in outs[0] and "process 1: 4 trials sent to process 0" in outs[1]
-    a, b = np.load(tmp_path / "one" / "arrays.npz"), np.load(tmp_path / "two" / "arrays.npz")
+    b = np.load(tmp_path / "two" / "arrays.npz")
     for key in ("q_start", "q_target", "link_scale"):  # every trial drawn where it ran, as in one process
         np.testing.assert_array_equal(a[key], b[key], err_msg=key)
     np.testing.assert_allclose(a["target"], b["target"], atol=1e-6)

@@ -38,16 +38,19 @@ PLAN_RTOL_WHOLE, PLAN_RTOL_LIMITED = 0.05, 0.2
 def step():
     """init, then one control step (decide, the primitive on the MJX arm, record) of the eight trials."""
     dtype = ambient_dtype()
-    ctrl = registry.build("model_based", CFG)
-    ro = sweep.programs(CFG, ctrl)  # sweep.run's
-    arms = rollout.nominal_setup(CFG.arm, 8, 1, dtype)  # a budget of one control step
+    fam = registry.family("model_based", CFG)
+    ro = sweep.programs(CFG, fam)  # the programs of the small study below (sweep.run's): compiled once
+    knobs = [registry.knobs(fam, CFG)[k] for k in fam.knobs]
+    arms = rollout.nominal_setup(CFG.arm, 8, 1, dtype)._replace(  # a budget of one control step
+        sigma=jnp.full((8,), CFG.controller.sigma, dtype), knobs=jnp.tile(jnp.asarray(knobs, dtype), (8, 1)))
     arms, q, goal = rollout.shard((arms, jnp.asarray(Q, dtype), jnp.asarray(GOAL, dtype)), ro.mesh)
     keys = rollout.shard(jax.random.split(jax.random.key(0), 8), ro.mesh)
     start = ro.start(arms, q, keys)
     init = jax.tree.map(np.asarray, start.cstate)
     noise = jnp.asarray(RNG.uniform(-WARM_START_NOISE, WARM_START_NOISE, (8, 3)), dtype)
     start = start._replace(cstate=start.cstate._replace(q=start.cstate.q + noise))
-    after, trace, _ = ro.run_chunk(arms, ro.fk(arms, goal), start)
+    lanes = rollout.shard(jnp.arange(8, dtype=jnp.int32), ro.mesh)  # one lane batch, as sweep.run takes it
+    after, trace, _ = ro.run_chunk(*ro.take((arms, ro.fk(arms, goal), start), lanes))
     return dict(init=init, new=jax.tree.map(np.asarray, after.cstate), stats=jax.tree.map(np.asarray, after.stats),
                 tau=np.asarray(trace.tau[0]), moved=np.asarray(mb.wrap(after.data.qpos - q)),
                 summary=ro.summary(arms, after.cstate))

@@ -51,25 +51,50 @@ def _grads(q_d, Q, A, tau):
 GRADS = jax.jit(jax.vmap(_grads))
 
 
-def _slsqp_best(request, q_d, Q, A=None, tau=None):
-    """ref.slsqp_reference's best residual per problem, cached in pytest's cache (keyed by the
-    problems' bytes and the scipy version): SLSQP dominates the suite's run time otherwise."""
-    import scipy
+SLSQP_SHIPPED = Path(__file__).parent / "data" / "slsqp_reference.json"
 
-    h = hashlib.sha1(scipy.__version__.encode())
-    for x in (q_d, Q, A, tau):
+
+def _problems_hash(*xs, salt: bytes = b"") -> str:
+    h = hashlib.sha1(salt)
+    for x in xs:
         if x is not None:
             h.update(np.ascontiguousarray(x, np.float64).tobytes())
-    key = f"kmfdq/regression/slsqp/{h.hexdigest()}"
-    cache = getattr(request.config, "cache", None)
+    return h.hexdigest()
+
+
+def _slsqp_best(request, q_d, Q, A=None, tau=None):
+    """ref.slsqp_reference's best residual per problem: SLSQP would otherwise dominate the suite's run
+    time. Shipped in tests/data/slsqp_reference.json for the suite's problems (keyed by their bytes; the
+    file records the scipy that solved them), else computed and kept in pytest's cache (keyed by the
+    problems and the scipy version). ``python tests/test_regression.py`` rewrites the shipped file."""
+    import json
+
+    import scipy
+
+    shipped = json.loads(SLSQP_SHIPPED.read_text()) if SLSQP_SHIPPED.is_file() else {}
+    entry = shipped.get(_problems_hash(q_d, Q, A, tau))
+    if entry is not None:
+        return np.array([np.nan if b is None else b for b in entry["best"]], np.float64), entry["median_ms"]
+    key = f"kmfdq/regression/slsqp/{_problems_hash(q_d, Q, A, tau, salt=scipy.__version__.encode())}"
+    cache = getattr(request.config, "cache", None) if request is not None else None
     hit = cache.get(key, None) if cache is not None else None
     if hit is not None:
-        return np.array(hit["best"], np.float64), hit["median_ms"]
+        return np.array([np.nan if b is None else b for b in hit["best"]], np.float64), hit["median_ms"]
     best, runs = ref.slsqp_reference(q_d, Q, A, tau, formulations=("dist",))
     median_ms = float(np.median(runs[("dist", "guess")]["seconds"]) * 1e3)
     if cache is not None:
         cache.set(key, {"best": [float(b) if np.isfinite(b) else None for b in best], "median_ms": median_ms})
     return best, median_ms
+
+
+def _slsqp_problems():
+    """The problems the SLSQP tests compare on (the free and the bounded sets), as (q_d, Q, A, tau)."""
+    q_d, Q, kind, _ = ref.make_problems(2024, N)
+    idx = np.concatenate([np.flatnonzero(kind == kd)[: N_SLSQP // 3] for kd in ("reachable", "near", "unreachable")])
+    bq, bQ, _, _ = ref.make_problems(77, N)
+    A, tau = _bounds(78, bq, bQ)
+    b = np.arange(N_SLSQP_BOUNDED)
+    return [(q_d[idx], Q[idx], None, None), (bq[b], bQ[b], A[b], tau[b])]
 
 
 def _dist64(q_d, Q, w):
@@ -138,7 +163,7 @@ def test_against_slsqp(free, record_metric, request):
     """Residual ≤ SLSQP's + 1e-6 in ≥ 99% of 510 problems (SLSQP ftol 1e-10 on dist, float64 numpy
     objective with analytic gradient, started from the same guess and from w = 0, best of the two)."""
     idx = np.concatenate([np.flatnonzero(free["kind"] == kd)[: N_SLSQP // 3]
-                          for kd in ("reachable", "near", "unreachable")])
+                          for kd in ("reachable", "near", "unreachable")])  # as _slsqp_problems
     q_d, Q = free["q_d"][idx], free["Q"][idx]
     best, slsqp_ms = _slsqp_best(request, q_d, Q)
     diff = free["ours"][idx] - best
@@ -349,3 +374,17 @@ def test_more_displacements_than_tangent_dimensions():
     assert bool(jnp.all(jnp.isfinite(out.w))) and bool(jnp.all(jnp.isfinite(out.residual)))
     assert float(out.residual[0]) <= 1e-5  # the saved case is reachable
     assert bool(jnp.all(jnp.abs(jnp.einsum("bjk,bk->bj", A, out.w)) <= tau * (1 + 1e-4)))
+
+
+if __name__ == "__main__":  # rewrite tests/data/slsqp_reference.json (SLSQP on every problem: minutes)
+    import json
+
+    import scipy
+
+    out = {}
+    for q_d, Q, A, tau in _slsqp_problems():
+        best, runs = ref.slsqp_reference(q_d, Q, A, tau, formulations=("dist",))
+        out[_problems_hash(q_d, Q, A, tau)] = {
+            "scipy": scipy.__version__, "median_ms": float(np.median(runs[("dist", "guess")]["seconds"]) * 1e3),
+            "best": [float(b) if np.isfinite(b) else None for b in best]}
+    SLSQP_SHIPPED.write_text(json.dumps(out, indent=1) + "\n")
