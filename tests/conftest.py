@@ -61,6 +61,17 @@ def record_metric():
     return _record
 
 
+# The files that compile the most programs, first: pytest-xdist hands whole files (``--dist loadfile``) to
+# the two workers in collection order, so the long ones start early and the short ones fill in at the end.
+SLOW_FILES = ("test_gravity.py", "test_events.py", "test_regression.py", "test_robot.py", "test_hosts.py",
+              "test_model_based.py", "test_sweep.py", "test_grid.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(SLOW_FILES)}
+    items.sort(key=lambda item: rank.get(Path(str(item.fspath)).name, len(SLOW_FILES)))  # stable: order kept within
+
+
 def pytest_sessionfinish(session):
     if hasattr(session.config, "workeroutput"):  # an xdist worker: hand the metrics to the controller
         session.config.workeroutput["kmfdq_metrics"] = json.dumps(_METRICS)
