@@ -430,16 +430,29 @@ class PolygonConfig:
                f"room for every primitive of the run: ≥ initial_explore + targets·(budget + reexplore_max) = {need}")
 
 
+PHYSICS = ("arm.link_masses", "arm.damping", "arm.torque_limit", "primitive.brake_damping")
+"""The arm's and the brake's numbers the programs take per trial (``rollout.Physics`` and the drawn
+masses): a model-free controller is told the torque limits only, as values like any trial's; the
+model-based baseline knows the nominal arm, so for it they stay constants (``traced``)."""
+
 TRACED = ("controller.sigma", "controller.confirm", "controller.explore_scale", "controller.reexplore_count",
-          "controller.reexplore_max", "controller.surprise_ratio", "controller.surprise_min", "controller.probe", "controller.reprobe",
-          "baselines.broyden.damping")
+          "controller.reexplore_max", "controller.surprise_ratio", "controller.surprise_min", "controller.probe",
+          "controller.reprobe", "baselines.broyden.damping") + PHYSICS
 """The numeric settings the compiled programs take as per-trial values rather than constants: studies
 that differ only in them (and in ``trials`` and ``seed``, which never reach a program) share one compiled
 program, and a grid's cells share lane batches. Settings that shape arrays or step counts (k, memory,
-the arm, the primitive, ``run.lanes`` and ``run.chunk``) stay compile-time constants, and so do the
-sub-goal caps ``controller.step_cap`` and ``final_cap``: traced, they moved trajectories at float32
-round-off (XLA compiled the step differently: the default study with both traced, the two-device
-program with ``step_cap`` traced; README, Grids)."""
+the joint count, the time step, the primitive's timing, ``run.lanes`` and ``run.chunk``) stay
+compile-time constants, and so do the sub-goal caps ``controller.step_cap`` and ``final_cap``: traced,
+they moved trajectories at float32 round-off (XLA compiled the step differently: the default study with
+both traced, the two-device program with ``step_cap`` traced; README, Grids). So do an arm's DH lengths
+(per trial they vary as ``arm.link_length_spread`` and events' ``link_scale``)."""
+
+
+def traced(controller: str | None = None) -> tuple[str, ...]:
+    """The ``TRACED`` settings of a study of ``controller`` (a name of ``CONTROLLERS``; None: KMF-DQ or a
+    user's controller): all of them, but the arm's for the model-based baseline, whose programs are built
+    on the nominal arm (``PHYSICS`` are then constants)."""
+    return tuple(k for k in TRACED if k not in PHYSICS) if controller == "model_based" else TRACED
 
 
 def get(cfg: Any, key: str) -> Any:
@@ -464,13 +477,23 @@ def replace(cfg: Any, values: dict) -> Any:
     return cfg
 
 
-def program_key(cfg: SweepConfig) -> SweepConfig:
-    """What decides a study's compiled programs: the config with every ``TRACED`` setting, the trials, the
-    seed and the checkpoint interval at their defaults. Studies with equal keys run one program."""
+def program_key(cfg: SweepConfig, controller: str | None = None) -> SweepConfig:
+    """What decides a study's compiled programs: the config with the settings ``traced(controller)``, the
+    trials, the seed, the checkpoint interval and the events' primitives (each trial's are traced draws)
+    at their defaults; the arm's numbers are its preset's. Studies with equal keys run one program."""
+    keys = traced(controller)
     default = SweepConfig(arm=cfg.arm)
-    reset = {k: get(default, k) for k in TRACED}
+    reset = {k: get(default, k) for k in keys if k not in PHYSICS}
+    if "primitive.brake_damping" in keys:
+        reset["primitive.brake_damping"] = Primitive().brake_damping
+        try:  # the preset's own numbers; an arm of one's own (a DH table without a preset) keeps its
+            preset = Arm(preset=cfg.arm.preset, dh=cfg.arm.dh, convention=cfg.arm.convention)
+            reset.update({k: get(SweepConfig(arm=preset), k) for k in PHYSICS if k.startswith("arm.")})
+        except ConfigError:
+            pass
     reset.update(seed=default.seed, trials=default.trials, **{"run.checkpoint_s": default.run.checkpoint_s})
-    return replace(cfg, reset)
+    key = replace(cfg, reset)
+    return dataclasses.replace(key, events=tuple(dataclasses.replace(e, at=0) for e in cfg.events))
 
 
 def _join(prefix: str, name: str) -> str:

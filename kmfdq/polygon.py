@@ -29,7 +29,7 @@ def run(cfg: PolygonConfig, controller: str = "kmfdq") -> dict:
     ctrl = registry.build(controller, cfg)
     ro = rollout.make_rollout(cfg.arm, cfg.primitive, ctrl, CHUNK, devices=1)  # one trial
     dtype = jnp.zeros(()).dtype
-    arms = rollout.nominal_setup(cfg.arm, 1, cfg.budget, dtype)
+    arms = rollout.nominal_setup(cfg.arm, 1, cfg.budget, dtype, cfg.primitive)
     q0 = jnp.deg2rad(jnp.asarray([cfg.start_deg], dtype))
     key = jax.random.split(jax.random.key(cfg.seed), 1)
     carry = ro.start(arms, q0, key)

@@ -76,12 +76,13 @@ def _like(tree, ref):
 
 
 def execute(model: mjx.Model, data: mjx.Data, tau, prim: Primitive, dt: float,
-            act: Actuation | None = None) -> mjx.Data:
+            act: Actuation | None = None, brake_damping=None) -> mjx.Data:
     """Runs primitive tau (n_joints,) (eq. 18, clipped to the torque limit) from rest, then the brake; one lax.scan.
 
     dt must be the model's time step as a Python float (``Arm.timestep``); prim and dt are
     static (jit with static_argnames=("prim", "dt")).  With ``act`` the holding torque and its lift
     are added (the sum clipped to the limit) and a braked look keeps the brake on throughout.
+    ``brake_damping`` (a traced value, say a trial's) replaces ``prim.brake_damping``.
     Returns the data after the brake, passed through mjx.forward so that its site poses belong to
     its final qpos (as reset's do), with the same dtypes as the input so that feeding it back to the
     jitted function does not retrace.
@@ -94,7 +95,7 @@ def execute(model: mjx.Model, data: mjx.Data, tau, prim: Primitive, dt: float,
     lo, hi = model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1]
     tau = jnp.clip(jnp.asarray(tau, data.ctrl.dtype), lo, hi)
     normal = model.dof_damping
-    braked = jnp.full_like(normal, prim.brake_damping)
+    braked = jnp.full_like(normal, prim.brake_damping if brake_damping is None else brake_damping)
 
     def step(d, x):
         f, brake, s = x if act is not None else (*x, None)
@@ -116,11 +117,13 @@ def execute(model: mjx.Model, data: mjx.Data, tau, prim: Primitive, dt: float,
     return _like(mjx.forward(model, out), data)
 
 
-def rest(model: mjx.Model, data: mjx.Data, hold, seconds: float, prim: Primitive, dt: float) -> mjx.Data:
+def rest(model: mjx.Model, data: mjx.Data, hold, seconds: float, prim: Primitive, dt: float,
+         brake_damping=None) -> mjx.Data:
     """The arm left ``seconds`` at the holding torque ``hold`` (n,) with the brake on: the settling
     phase, continued (a reached pose must hold). Static seconds, prim and dt, as in :func:`execute`."""
     lo, hi = model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1]
-    m = model.replace(dof_damping=jnp.full_like(model.dof_damping, prim.brake_damping))
+    brake = prim.brake_damping if brake_damping is None else brake_damping
+    m = model.replace(dof_damping=jnp.full_like(model.dof_damping, brake))
     ctrl = jnp.clip(jnp.asarray(hold, data.ctrl.dtype), lo, hi)
 
     def step(d, _):

@@ -30,8 +30,8 @@ def family(name: str, cfg) -> Family:
     """The controller ``name`` as a function of the traced settings (``config.TRACED``) of its sections;
     ``knobs(family, cfg)`` are their values in ``cfg``."""
     _known(name)
-    key = config.program_key(cfg)
-    return _family(name, key.controller, key.baselines, cfg.arm, cfg.primitive)
+    key = config.program_key(cfg, name)
+    return _family(name, key.controller, key.baselines, key.arm, key.primitive)
 
 
 def knobs(fam: Family, cfg) -> dict:
@@ -46,11 +46,15 @@ def _known(name: str) -> None:
 
 @functools.lru_cache(maxsize=32)
 def _family(name: str, ctrl: ControllerConfig, baselines: BaselinesConfig, arm: Arm, prim: Primitive) -> Family:
-    names = tuple(k for k in config.TRACED if k.split(".")[0] in ("controller", "baselines"))
+    traced = config.traced(name)
+    names = tuple(k for k in traced if k.split(".")[0] in ("controller", "baselines"))
+    names += ("arm.torque_limit",) if "arm.torque_limit" in traced else ()  # what a model-free one is told
 
     def make(values: dict) -> Controller:
+        values = dict(values)
+        tau = values.pop("arm.torque_limit", arm.torque_limit)
         sections = config.replace(_Sections(ctrl, baselines), values)
-        return _make(name, sections.controller, sections.baselines, arm, prim)
+        return _make(name, sections.controller, sections.baselines, arm, prim, tau)
 
     ident = repr((name, ctrl, baselines, arm, prim))  # what the built programs depend on, as constants
     return Family(make, names, ident)
@@ -66,12 +70,13 @@ class _Sections:
 
 @functools.lru_cache(maxsize=32)
 def _build(name: str, ctrl: ControllerConfig, baselines: BaselinesConfig, arm: Arm, prim: Primitive) -> Controller:
-    return _make(name, ctrl, baselines, arm, prim)
+    return _make(name, ctrl, baselines, arm, prim, arm.torque_limit)
 
 
-def _make(name: str, ctrl: ControllerConfig, baselines: BaselinesConfig, arm: Arm, prim: Primitive) -> Controller:
+def _make(name: str, ctrl: ControllerConfig, baselines: BaselinesConfig, arm: Arm, prim: Primitive,
+          tau) -> Controller:
     # A model-free controller is told the joint count and the torque limits (what the motors accept), no more.
-    n, tau = arm.n, arm.torque_limit
+    n = arm.n
     if name == "kmfdq":
         return kmfdq(ctrl, n, tau)
     if name == "kmf_linear":

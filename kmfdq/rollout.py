@@ -39,16 +39,41 @@ class Stats(NamedTuple):
     explored_after: Array  # exploratory primitives sent from the trial's last event on
 
 
+class Physics(NamedTuple):
+    """A trial's actuators and brake (``config.PHYSICS``; its masses are in ``Setup.var``), leading axis
+    trials: what the simulator uses in place of the compiled model's own numbers."""
+
+    damping: Array  # (B, n) N·m·s/rad, each joint's
+    torque_limit: Array  # (B, n) N·m: the motors clip to ±limit (and a model-free controller is told it)
+    brake_damping: Array  # (B,) N·m·s/rad, every joint's while the brake is on
+
+    @staticmethod
+    def of(desc: Arm, prim: Primitive, b: int, dtype=None) -> "Physics":
+        """The arm's and primitive's numbers for ``b`` trials."""
+        dtype = dtype or jnp.zeros(()).dtype
+        row = lambda v: jnp.asarray(np.tile(np.asarray(v, np.float64), (b, 1)), dtype)
+        return Physics(row(desc.damping), row(desc.torque_limit), jnp.full((b,), prim.brake_damping, dtype))
+
+
+def with_physics(model, phys: Physics):
+    """The model (one trial's, or a batch's with its leading axis) with the trial's damping and torque limits."""
+    dtype = model.dof_damping.dtype
+    lim = jnp.asarray(phys.torque_limit, dtype)
+    return model.replace(dof_damping=jnp.asarray(phys.damping, dtype), actuator_ctrlrange=jnp.stack([-lim, lim], -1))
+
+
 class Setup(NamedTuple):
     """Per-trial inputs of the programs besides the target (leading axis: trials). The settings here are
-    traced values, not constants: trials with other budgets or controller settings share a program."""
+    traced values, not constants: trials with other budgets, controller settings or arm numbers share a
+    program."""
 
     var: arm.Variation  # (B, n) each: the trial's drawn arm
     event_at: Array  # (B, E) int32: the primitive each event happens at
     obs_key: Array  # (B,) keys of the camera's noise
     budget: Array  # (B,) int32: control steps the trial may spend
     sigma: Array  # (B,) the σ a noisy camera's hold is judged by (``controller.sigma``)
-    knobs: Array  # (B, K) the traced settings of the controller family (``config.TRACED``), in its order
+    knobs: Array  # (B, K) the family's scalar traced settings (``config.TRACED``), in its order
+    phys: Physics  # the trial's damping, torque limits and brake
 
 
 class Carry(NamedTuple):
@@ -79,24 +104,26 @@ def shard(tree, mesh: Mesh):
     return jax.tree.map(lambda x: jax.device_put(x, spec), tree)
 
 
-def setup_of(draws, budget, sigma, knobs=None) -> Setup:
-    """The Setup of drawn trials (``trials.Trials``) with a budget, σ and the family's settings (K,) each
-    (one value for all, or one per trial)."""
+def setup_of(draws, budget, sigma, phys: Physics, knobs=None) -> Setup:
+    """The Setup of drawn trials (``trials.Trials``) with a budget, σ, the physics (``Physics.of``) and the
+    family's scalar settings (K,) each (one value for all, or one per trial)."""
     b, dtype = draws.q_start.shape[0], draws.q_start.dtype
     col = lambda v, dt: jnp.broadcast_to(jnp.asarray(v, dt), (b,))
     knobs = jnp.zeros((b, 0), dtype) if knobs is None else jnp.asarray(knobs, dtype)
     knobs = jnp.broadcast_to(knobs, (b, knobs.shape[-1]))
+    phys = Physics(*(jnp.broadcast_to(jnp.asarray(x, dtype), (b,) + jnp.shape(x)[1:]) for x in phys))
     return Setup(arm.Variation(draws.link_scale, draws.link_masses), draws.event_at, draws.obs_key,
-                 col(budget, jnp.int32), col(sigma, dtype), knobs)
+                 col(budget, jnp.int32), col(sigma, dtype), knobs, phys)
 
 
-def nominal_setup(desc: Arm, b: int, budget: int, dtype=None) -> Setup:
+def nominal_setup(desc: Arm, b: int, budget: int, dtype=None, prim: Primitive = Primitive()) -> Setup:
     """A Setup of ``b`` trials on the nominal arm with a control ``budget``, without events or camera noise,
     for a controller without traced settings (one-off runs, tests)."""
     dtype = dtype or jnp.zeros(()).dtype
     var = arm.Variation(jnp.ones((b, desc.n), dtype), jnp.asarray(np.tile(desc.link_masses, (b, 1)), dtype))
     return Setup(var, jnp.zeros((b, 0), jnp.int32), jax.random.split(jax.random.key(0), b),
-                 jnp.full((b,), budget, jnp.int32), jnp.zeros((b,), dtype), jnp.zeros((b, 0), dtype))
+                 jnp.full((b,), budget, jnp.int32), jnp.zeros((b,), dtype), jnp.zeros((b, 0), dtype),
+                 Physics.of(desc, prim, b, dtype))
 
 
 FK_BATCH = 16
@@ -177,25 +204,30 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller | Family, chunk: i
     family = ctrl if isinstance(ctrl, Family) else Family.fixed(ctrl)
 
     def controller(s: Setup) -> Controller:
-        """The trial's controller: the family at the trial's settings (integer ones stored as exact floats)."""
+        """The trial's controller: the family at the trial's settings (integer ones stored as exact floats;
+        the torque limits, which a model-free controller is told, from the trial's physics)."""
         exact = lambda k, v: v.astype(jnp.int32) if config.is_int(k) else v
-        return family.build({k: exact(k, s.knobs[i]) for i, k in enumerate(family.knobs)})
+        values = {k: exact(k, s.knobs[i]) for i, k in enumerate(scalar_knobs(family))}
+        if "arm.torque_limit" in family.knobs:
+            values["arm.torque_limit"] = s.phys.torque_limit
+        return family.build(values)
 
     _, base = arm.build(desc)
     dtype = base.body_pos.dtype
     one = jnp.ones((1, desc.n))
     _, in_axes = arm.instances(base, desc, arm.Variation(one, one))
+    in_axes = in_axes.replace(dof_damping=0, actuator_ctrlrange=0)  # with_physics'
     mesh = trial_mesh(devices)
     local = functools.partial(jax.shard_map, mesh=mesh, check_vma=False)
 
     def models(setup):
         """The trials' models for a whole chunk (None with events: each step makes its own)."""
-        return None if events else arm.instances(base, desc, setup.var)[0]
+        return None if events else with_physics(arm.instances(base, desc, setup.var)[0], setup.phys)
 
     def model_at(s: Setup, step):
         """One trial's model at primitive ``step``, its events up to then applied."""
         change = events_.change_at(events, desc.n, s.event_at, step, dtype)
-        return arm.instance(base, desc, s.var.link_scale, s.var.link_masses, change)
+        return with_physics(arm.instance(base, desc, s.var.link_scale, s.var.link_masses, change), s.phys)
 
     model_axes = None if events else in_axes
 
@@ -227,7 +259,7 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller | Family, chunk: i
                          done_control_step=jnp.where(reached, st.control_steps, st.done_control_step),
                          held=st.held | held)
         active = ~held & live
-        data = primitives.execute(model, c.data, tau, prim, desc.timestep, act)
+        data = primitives.execute(model, c.data, tau, prim, desc.timestep, act, s.phys.brake_damping)
         pose = arm.observe(data)
         seen = look(s, pose, st.steps + 1)
         ok = jnp.all(jnp.isfinite(pose))
@@ -260,7 +292,8 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller | Family, chunk: i
         def one(s, c):
             ctrl = controller(s)
             hold = ctrl.actuation(c.cstate).hold if ctrl.actuation is not None else jnp.zeros_like(c.data.ctrl)
-            return arm.observe(primitives.rest(model_at(s, c.stats.steps), c.data, hold, REST_S, prim, desc.timestep))
+            return arm.observe(primitives.rest(model_at(s, c.stats.steps), c.data, hold, REST_S, prim, desc.timestep,
+                                               s.phys.brake_damping))
         return jax.vmap(one)(setup, carry)
 
     def fk(setup, q):
@@ -311,6 +344,12 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller | Family, chunk: i
         programs = {k: stored.stored(f, k, key, donate.get(k)) for k, f in programs.items()}
     programs["fk"] = functools.partial(in_batches, programs["fk"], FK_BATCH)
     return Rollout(mesh, family, **programs)
+
+
+def scalar_knobs(family: Family) -> tuple[str, ...]:
+    """The family's traced settings that are one number per trial (``Setup.knobs``' columns, in order);
+    the torque limits come from ``Setup.phys``."""
+    return tuple(k for k in family.knobs if k != "arm.torque_limit")
 
 
 def _mask(args: tuple, i: int) -> list[bool]:

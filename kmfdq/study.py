@@ -155,7 +155,7 @@ def grid(cfg_or_path: Any, sets: list[str] | None = None, controller: str | Cont
     name = controller if isinstance(controller, str) else "kmfdq" if controller is None else "custom"
     groups: dict = {}
     for cell in cells:
-        groups.setdefault(config.program_key(cell.config), []).append(cell)
+        groups.setdefault(config.program_key(cell.config, name), []).append(cell)
     runs, rows = {}, {}
     for g, group in enumerate(groups.values()):
         ids = [c.id for c in group]

@@ -33,9 +33,13 @@ def horizon(cfg: SweepConfig, controller: Controller) -> int:
 
 
 def programs(cfg: SweepConfig, controller: Controller | Family) -> rollout.Rollout:
-    """The jitted programs of a study of ``controller`` (cached: studies alike in these settings share them)."""
-    return rollout.make_rollout(cfg.arm, cfg.primitive, controller, cfg.run.chunk, events=cfg.events,
-                                obs=cfg.observation)
+    """The jitted programs of a study of ``controller`` (cached: studies alike in these settings share them).
+
+    They are built on the study's ``config.program_key``: its arm's numbers, the brake and the events'
+    primitives reach them per trial (``rollout.Setup``), so only the settings that shape them count."""
+    key = config.program_key(cfg)
+    return rollout.make_rollout(key.arm, key.primitive, controller, key.run.chunk, events=key.events,
+                                obs=key.observation)
 
 
 def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None = None,
@@ -65,7 +69,7 @@ def run_cells(cells: list[SweepConfig], controller: str | Controller | None = No
     its trajectories are too up to float32 round-off, which the lane positions packing gives a trial can
     move (README, Reproducibility). ``lane_steps`` is the rollout's, shared.
     """
-    keys = {config.program_key(c) for c in cells}
+    keys = {config.program_key(c, controller if isinstance(controller, str) else None) for c in cells}
     if len(keys) > 1:
         raise ValueError("run_cells: the studies differ in settings that shape the compiled programs")
     return _run(list(cells), controller, progress, 0, None)
@@ -91,11 +95,13 @@ def _run(cells: list[SweepConfig], controller, progress, first: int, saver: "Sav
     draws = [trials.sample(c, np.arange(first, first + m)) for c, m in zip(cells, padded)]
     draws = draws[0] if len(draws) == 1 else jax.tree.map(lambda *x: jnp.concatenate(x), *draws)
     column = lambda per_cell, dt: jnp.asarray(np.repeat(np.asarray(per_cell), padded, axis=0), dt)  # cell → trials
-    names = fam.knobs if isinstance(fam, Family) else ()
+    names = rollout.scalar_knobs(fam) if isinstance(fam, Family) else ()
     knobs = column(np.asarray([[v[k] for k in names] for v in values], np.float64).reshape(len(cells), len(names)),
                    dtype)
+    phys = rollout.Physics(column([c.arm.damping for c in cells], dtype), column([c.arm.torque_limit for c in cells], dtype),
+                           column([c.primitive.brake_damping for c in cells], dtype))
     setup = rollout.setup_of(draws, column([c.trials.budget for c in cells], jnp.int32),
-                             column([c.controller.sigma for c in cells], dtype), knobs)
+                             column([c.controller.sigma for c in cells], dtype), phys, knobs)
     # FK on one device, then shard: a trial's target pose does not depend on the device count
     targets = ro.fk(setup, draws.q_target)
     draws, setup, targets = rollout.shard((draws, setup, targets), ro.mesh)

@@ -149,7 +149,7 @@ def test_on_the_mjx_arm_the_probe_finds_the_gravity_torque_without_the_model():
     assert ctrl.actuation is not None and registry.build("kmfdq", SweepConfig()).actuation is None
     ro = sweep.programs(cfg, ctrl)
     d = trials.sample(cfg, jnp.arange(4))
-    setup = rollout.setup_of(d, 100, cfg.controller.sigma)
+    setup = rollout.setup_of(d, 100, cfg.controller.sigma, rollout.Physics.of(cfg.arm, cfg.primitive, 1))
     targets = ro.fk(setup, d.q_target)
     carry = ro.start(setup, d.q_start, d.key)
     q0 = np.asarray(carry.data.qpos)

@@ -101,8 +101,48 @@ def test_cells_differing_in_traced_settings_share_one_rollout_and_one_compiled_p
     assert np.any(loose["done_step"][tight["reached"]] < tight["done_step"][tight["reached"]])
 
 
+def test_cells_differing_in_the_arms_numbers_share_one_program_and_each_arm_is_its_own():
+    """Damping, torque limits, link masses and the brake are traced too (``config.PHYSICS``): two cells
+    in one rollout of one chunk program, each the study it is alone, on the arm it names."""
+    axes = {"arm.damping": [0.05, 0.5], "arm.torque_limit": [10.0, 4.0], "arm.link_masses": [[1.0, 1.0, 1.0], [1.0, 2.0, 0.5]],
+            "primitive.brake_damping": [50.0, 20.0]}
+    data = {**SMALL, "grid": {"mode": "zip", "axes": axes}}
+    cells = grid.cells(data)
+    runs = study.grid(data, progress=False)
+    assert all(r.metrics["provenance"]["rollout"] == [c.id for c in cells] for r in runs.values())
+    fam = registry.family("kmfdq", cells[0].config)
+    assert "arm.torque_limit" in fam.knobs
+    assert sweep.programs(cells[1].config, fam).run_chunk._cache_size() == 1
+    a, b = (runs[c.id].arrays for c in cells)
+    plain = study.run(cells[1].config, progress=False).arrays
+    for k in TRAJECTORY:
+        np.testing.assert_array_equal(b[k], plain[k], err_msg=k)
+    np.testing.assert_array_equal(b["link_masses"], np.tile([1.0, 2.0, 0.5], (8, 1)))
+    # The controller is told the cell's limits: its exploratory torques (the same draws) scale by 4/10,
+    # and no torque sent exceeds 4 N·m.
+    explore = SMALL["controller"]["initial_explore"]
+    np.testing.assert_allclose(b["tau_trace"][:, :explore], 0.4 * a["tau_trace"][:, :explore], rtol=1e-5, atol=1e-6)
+    assert np.abs(b["tau_trace"]).max() <= 4.0 + 1e-5 < np.abs(a["tau_trace"]).max()
+    # The simulator runs the cell's arm: the first primitive moves each arm otherwise.
+    moved = np.abs(b["pose_trace"][:, 0] - a["pose_trace"][:, 0]).max(-1)
+    assert np.all(moved > 1e-4), moved
+
+
 def test_run_cells_refuses_studies_that_need_different_programs():
     a, b = (config.from_dict(config.SweepConfig, {**SMALL, "controller": {**SMALL["controller"], "k": k}})
             for k in (3, 4))
     with pytest.raises(ValueError, match="shape the compiled programs"):
         sweep.run_cells([a, b])
+
+
+def test_the_model_based_baseline_keeps_the_arms_numbers_as_constants():
+    """It is built on the nominal arm, so studies of it on other arms need programs of their own; a
+    model-free controller's studies share one, whatever the arm's numbers, the brake or the events' primitives."""
+    base = config.from_dict(config.SweepConfig, SMALL)
+    other = config.replace(base, {"arm.damping": (0.5, 0.5, 0.5), "primitive.brake_damping": 20.0})
+    assert config.program_key(base) == config.program_key(other)
+    assert config.program_key(base, "model_based") != config.program_key(other, "model_based")
+    late = [config.from_dict(config.SweepConfig, {**SMALL, "events": [{"at": at, "mass_scale": [1, 1, 2]}]}) for at in (3, 9)]
+    assert config.program_key(late[0]) == config.program_key(late[1])
+    with pytest.raises(ValueError, match="shape the compiled programs"):
+        sweep.run_cells([base, other], "model_based")
