@@ -63,8 +63,8 @@ def record_metric():
 
 # The files that compile the most programs, first: pytest-xdist hands whole files (``--dist loadfile``) to
 # the two workers in collection order, so the long ones start early and the short ones fill in at the end.
-SLOW_FILES = ("test_gravity.py", "test_events.py", "test_regression.py", "test_robot.py", "test_hosts.py",
-              "test_model_based.py", "test_sweep.py", "test_grid.py")
+SLOW_FILES = ("test_gravity.py", "test_events.py", "test_regression.py", "test_regression_edges.py", "test_robot.py",
+              "test_hosts.py", "test_model_based.py", "test_sweep.py", "test_grid.py")
 
 
 def pytest_collection_modifyitems(config, items):
