@@ -430,10 +430,11 @@ class PolygonConfig:
                f"room for every primitive of the run: ≥ initial_explore + targets·(budget + reexplore_max) = {need}")
 
 
-PHYSICS = ("arm.link_masses", "arm.damping", "arm.torque_limit", "primitive.brake_damping")
+PHYSICS = ("arm.link_masses", "arm.damping", "primitive.brake_damping")
 """The arm's and the brake's numbers the programs take per trial (``rollout.Physics`` and the drawn
-masses): a model-free controller is told the torque limits only, as values like any trial's; the
-model-based baseline knows the nominal arm, so for it they stay constants (``traced``)."""
+masses), which no model-free controller is told; the model-based baseline knows the nominal arm, so for
+it they stay constants (``traced``). The torque limits, which every controller is told, stay constants:
+traced into the controller, they moved trajectories at float32 round-off (README, Grids)."""
 
 TRACED = ("controller.sigma", "controller.confirm", "controller.explore_scale", "controller.reexplore_count",
           "controller.reexplore_max", "controller.surprise_ratio", "controller.surprise_min", "controller.probe",

@@ -248,10 +248,8 @@ def linear_regression(desired, psi, a, tau_max) -> LocalFit:
     return LocalFit(tau, anticipated, dq.dist(desired, anticipated))
 
 
-def limits(tau_max, n_joints: int):
-    """Per-joint torque limits (n,) from a number or a sequence of n (numpy; a traced array stays one)."""
-    if isinstance(tau_max, jax.Array):
-        return jnp.broadcast_to(tau_max, (n_joints,))
+def limits(tau_max, n_joints: int) -> np.ndarray:
+    """Per-joint torque limits (n,) from a number or a sequence of n."""
     return np.broadcast_to(np.asarray(tau_max, np.float64), (n_joints,))
 
 

@@ -46,15 +46,11 @@ def _known(name: str) -> None:
 
 @functools.lru_cache(maxsize=32)
 def _family(name: str, ctrl: ControllerConfig, baselines: BaselinesConfig, arm: Arm, prim: Primitive) -> Family:
-    traced = config.traced(name)
-    names = tuple(k for k in traced if k.split(".")[0] in ("controller", "baselines"))
-    names += ("arm.torque_limit",) if "arm.torque_limit" in traced else ()  # what a model-free one is told
+    names = tuple(k for k in config.TRACED if k.split(".")[0] in ("controller", "baselines"))
 
     def make(values: dict) -> Controller:
-        values = dict(values)
-        tau = values.pop("arm.torque_limit", arm.torque_limit)
         sections = config.replace(_Sections(ctrl, baselines), values)
-        return _make(name, sections.controller, sections.baselines, arm, prim, tau)
+        return _make(name, sections.controller, sections.baselines, arm, prim)
 
     ident = repr((name, ctrl, baselines, arm, prim))  # what the built programs depend on, as constants
     return Family(make, names, ident)
@@ -70,13 +66,12 @@ class _Sections:
 
 @functools.lru_cache(maxsize=32)
 def _build(name: str, ctrl: ControllerConfig, baselines: BaselinesConfig, arm: Arm, prim: Primitive) -> Controller:
-    return _make(name, ctrl, baselines, arm, prim, arm.torque_limit)
+    return _make(name, ctrl, baselines, arm, prim)
 
 
-def _make(name: str, ctrl: ControllerConfig, baselines: BaselinesConfig, arm: Arm, prim: Primitive,
-          tau) -> Controller:
+def _make(name: str, ctrl: ControllerConfig, baselines: BaselinesConfig, arm: Arm, prim: Primitive) -> Controller:
     # A model-free controller is told the joint count and the torque limits (what the motors accept), no more.
-    n = arm.n
+    n, tau = arm.n, arm.torque_limit
     if name == "kmfdq":
         return kmfdq(ctrl, n, tau)
     if name == "kmf_linear":

@@ -44,7 +44,6 @@ class Physics(NamedTuple):
     trials: what the simulator uses in place of the compiled model's own numbers."""
 
     damping: Array  # (B, n) N·m·s/rad, each joint's
-    torque_limit: Array  # (B, n) N·m: the motors clip to ±limit (and a model-free controller is told it)
     brake_damping: Array  # (B,) N·m·s/rad, every joint's while the brake is on
 
     @staticmethod
@@ -52,14 +51,12 @@ class Physics(NamedTuple):
         """The arm's and primitive's numbers for ``b`` trials."""
         dtype = dtype or jnp.zeros(()).dtype
         row = lambda v: jnp.asarray(np.tile(np.asarray(v, np.float64), (b, 1)), dtype)
-        return Physics(row(desc.damping), row(desc.torque_limit), jnp.full((b,), prim.brake_damping, dtype))
+        return Physics(row(desc.damping), jnp.full((b,), prim.brake_damping, dtype))
 
 
 def with_physics(model, phys: Physics):
-    """The model (one trial's, or a batch's with its leading axis) with the trial's damping and torque limits."""
-    dtype = model.dof_damping.dtype
-    lim = jnp.asarray(phys.torque_limit, dtype)
-    return model.replace(dof_damping=jnp.asarray(phys.damping, dtype), actuator_ctrlrange=jnp.stack([-lim, lim], -1))
+    """The model (one trial's, or a batch's with its leading axis) with the trial's joint damping."""
+    return model.replace(dof_damping=jnp.asarray(phys.damping, model.dof_damping.dtype))
 
 
 class Setup(NamedTuple):
@@ -72,8 +69,8 @@ class Setup(NamedTuple):
     obs_key: Array  # (B,) keys of the camera's noise
     budget: Array  # (B,) int32: control steps the trial may spend
     sigma: Array  # (B,) the σ a noisy camera's hold is judged by (``controller.sigma``)
-    knobs: Array  # (B, K) the family's scalar traced settings (``config.TRACED``), in its order
-    phys: Physics  # the trial's damping, torque limits and brake
+    knobs: Array  # (B, K) the traced settings of the controller family (``config.TRACED``), in its order
+    phys: Physics  # the trial's joint damping and brake
 
 
 class Carry(NamedTuple):
@@ -106,7 +103,7 @@ def shard(tree, mesh: Mesh):
 
 def setup_of(draws, budget, sigma, phys: Physics, knobs=None) -> Setup:
     """The Setup of drawn trials (``trials.Trials``) with a budget, σ, the physics (``Physics.of``) and the
-    family's scalar settings (K,) each (one value for all, or one per trial)."""
+    family's settings (K,) each (one value for all, or one per trial)."""
     b, dtype = draws.q_start.shape[0], draws.q_start.dtype
     col = lambda v, dt: jnp.broadcast_to(jnp.asarray(v, dt), (b,))
     knobs = jnp.zeros((b, 0), dtype) if knobs is None else jnp.asarray(knobs, dtype)
@@ -204,19 +201,15 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller | Family, chunk: i
     family = ctrl if isinstance(ctrl, Family) else Family.fixed(ctrl)
 
     def controller(s: Setup) -> Controller:
-        """The trial's controller: the family at the trial's settings (integer ones stored as exact floats;
-        the torque limits, which a model-free controller is told, from the trial's physics)."""
+        """The trial's controller: the family at the trial's settings (integer ones stored as exact floats)."""
         exact = lambda k, v: v.astype(jnp.int32) if config.is_int(k) else v
-        values = {k: exact(k, s.knobs[i]) for i, k in enumerate(scalar_knobs(family))}
-        if "arm.torque_limit" in family.knobs:
-            values["arm.torque_limit"] = s.phys.torque_limit
-        return family.build(values)
+        return family.build({k: exact(k, s.knobs[i]) for i, k in enumerate(family.knobs)})
 
     _, base = arm.build(desc)
     dtype = base.body_pos.dtype
     one = jnp.ones((1, desc.n))
     _, in_axes = arm.instances(base, desc, arm.Variation(one, one))
-    in_axes = in_axes.replace(dof_damping=0, actuator_ctrlrange=0)  # with_physics'
+    in_axes = in_axes.replace(dof_damping=0)  # with_physics'
     mesh = trial_mesh(devices)
     local = functools.partial(jax.shard_map, mesh=mesh, check_vma=False)
 
@@ -344,12 +337,6 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller | Family, chunk: i
         programs = {k: stored.stored(f, k, key, donate.get(k)) for k, f in programs.items()}
     programs["fk"] = functools.partial(in_batches, programs["fk"], FK_BATCH)
     return Rollout(mesh, family, **programs)
-
-
-def scalar_knobs(family: Family) -> tuple[str, ...]:
-    """The family's traced settings that are one number per trial (``Setup.knobs``' columns, in order);
-    the torque limits come from ``Setup.phys``."""
-    return tuple(k for k in family.knobs if k != "arm.torque_limit")
 
 
 def _mask(args: tuple, i: int) -> list[bool]:

@@ -95,11 +95,10 @@ def _run(cells: list[SweepConfig], controller, progress, first: int, saver: "Sav
     draws = [trials.sample(c, np.arange(first, first + m)) for c, m in zip(cells, padded)]
     draws = draws[0] if len(draws) == 1 else jax.tree.map(lambda *x: jnp.concatenate(x), *draws)
     column = lambda per_cell, dt: jnp.asarray(np.repeat(np.asarray(per_cell), padded, axis=0), dt)  # cell → trials
-    names = rollout.scalar_knobs(fam) if isinstance(fam, Family) else ()
+    names = fam.knobs if isinstance(fam, Family) else ()
     knobs = column(np.asarray([[v[k] for k in names] for v in values], np.float64).reshape(len(cells), len(names)),
                    dtype)
-    phys = rollout.Physics(column([c.arm.damping for c in cells], dtype), column([c.arm.torque_limit for c in cells], dtype),
-                           column([c.primitive.brake_damping for c in cells], dtype))
+    phys = rollout.Physics(column([c.arm.damping for c in cells], dtype), column([c.primitive.brake_damping for c in cells], dtype))
     setup = rollout.setup_of(draws, column([c.trials.budget for c in cells], jnp.int32),
                              column([c.controller.sigma for c in cells], dtype), phys, knobs)
     # FK on one device, then shard: a trial's target pose does not depend on the device count

@@ -102,28 +102,24 @@ def test_cells_differing_in_traced_settings_share_one_rollout_and_one_compiled_p
 
 
 def test_cells_differing_in_the_arms_numbers_share_one_program_and_each_arm_is_its_own():
-    """Damping, torque limits, link masses and the brake are traced too (``config.PHYSICS``): two cells
-    in one rollout of one chunk program, each the study it is alone, on the arm it names."""
-    axes = {"arm.damping": [0.05, 0.5], "arm.torque_limit": [10.0, 4.0], "arm.link_masses": [[1.0, 1.0, 1.0], [1.0, 2.0, 0.5]],
+    """Damping, link masses and the brake are traced too (``config.PHYSICS``): two cells in one rollout
+    of one chunk program, each the study it is alone, on the arm it names."""
+    axes = {"arm.damping": [0.05, 0.5], "arm.link_masses": [[1.0, 1.0, 1.0], [1.0, 2.0, 0.5]],
             "primitive.brake_damping": [50.0, 20.0]}
     data = {**SMALL, "grid": {"mode": "zip", "axes": axes}}
     cells = grid.cells(data)
     runs = study.grid(data, progress=False)
     assert all(r.metrics["provenance"]["rollout"] == [c.id for c in cells] for r in runs.values())
     fam = registry.family("kmfdq", cells[0].config)
-    assert "arm.torque_limit" in fam.knobs
     assert sweep.programs(cells[1].config, fam).run_chunk._cache_size() == 1
     a, b = (runs[c.id].arrays for c in cells)
     plain = study.run(cells[1].config, progress=False).arrays
     for k in TRAJECTORY:
         np.testing.assert_array_equal(b[k], plain[k], err_msg=k)
     np.testing.assert_array_equal(b["link_masses"], np.tile([1.0, 2.0, 0.5], (8, 1)))
-    # The controller is told the cell's limits: its exploratory torques (the same draws) scale by 4/10,
-    # and no torque sent exceeds 4 N·m.
-    explore = SMALL["controller"]["initial_explore"]
-    np.testing.assert_allclose(b["tau_trace"][:, :explore], 0.4 * a["tau_trace"][:, :explore], rtol=1e-5, atol=1e-6)
-    assert np.abs(b["tau_trace"]).max() <= 4.0 + 1e-5 < np.abs(a["tau_trace"]).max()
-    # The simulator runs the cell's arm: the first primitive moves each arm otherwise.
+    # The same first primitive (an exploratory draw: the controller is told none of these numbers)
+    # moves each cell's arm otherwise.
+    np.testing.assert_array_equal(b["tau_trace"][:, 0], a["tau_trace"][:, 0])
     moved = np.abs(b["pose_trace"][:, 0] - a["pose_trace"][:, 0]).max(-1)
     assert np.all(moved > 1e-4), moved
 

@@ -40,7 +40,7 @@ def step():
     dtype = ambient_dtype()
     fam = registry.family("model_based", CFG)
     ro = sweep.programs(CFG, fam)  # the programs of the small study below (sweep.run's): compiled once
-    knobs = [registry.knobs(fam, CFG)[k] for k in rollout.scalar_knobs(fam)]
+    knobs = [registry.knobs(fam, CFG)[k] for k in fam.knobs]
     arms = rollout.nominal_setup(CFG.arm, 8, 1, dtype)._replace(  # a budget of one control step
         sigma=jnp.full((8,), CFG.controller.sigma, dtype), knobs=jnp.tile(jnp.asarray(knobs, dtype), (8, 1)))
     arms, q, goal = rollout.shard((arms, jnp.asarray(Q, dtype), jnp.asarray(GOAL, dtype)), ro.mesh)
