@@ -40,8 +40,8 @@ class Stats(NamedTuple):
 
 
 class Physics(NamedTuple):
-    """A trial's actuators and brake (``config.PHYSICS``; its masses are in ``Setup.var``), leading axis
-    trials: what the simulator uses in place of the compiled model's own numbers."""
+    """The trials' joint damping and brake (``config.PHYSICS``; their masses are in ``Setup.var``), leading
+    axis trials: what the simulator uses in place of the compiled model's own numbers."""
 
     damping: Array  # (B, n) N·m·s/rad, each joint's
     brake_damping: Array  # (B,) N·m·s/rad, every joint's while the brake is on

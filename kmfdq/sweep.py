@@ -98,7 +98,8 @@ def _run(cells: list[SweepConfig], controller, progress, first: int, saver: "Sav
     names = fam.knobs if isinstance(fam, Family) else ()
     knobs = column(np.asarray([[v[k] for k in names] for v in values], np.float64).reshape(len(cells), len(names)),
                    dtype)
-    phys = rollout.Physics(column([c.arm.damping for c in cells], dtype), column([c.primitive.brake_damping for c in cells], dtype))
+    phys = rollout.Physics(column([c.arm.damping for c in cells], dtype),
+                           column([c.primitive.brake_damping for c in cells], dtype))
     setup = rollout.setup_of(draws, column([c.trials.budget for c in cells], jnp.int32),
                              column([c.controller.sigma for c in cells], dtype), phys, knobs)
     # FK on one device, then shard: a trial's target pose does not depend on the device count

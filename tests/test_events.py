@@ -161,10 +161,17 @@ def test_a_trial_runs_as_without_its_event_up_to_the_event():
     s = PAYLOAD_AT
     ran = base["steps"] > s
     assert ran.sum() >= 6
-    np.testing.assert_array_equal(payload["tau_trace"][:, :s + 1], base["tau_trace"][:, :s + 1])
-    np.testing.assert_array_equal(payload["pose_trace"][:, :s], base["pose_trace"][:, :s])
+    # The exploration is the same draws, bit for bit; after it, the two programs (a model per step with
+    # events, one per chunk without) agree up to XLA's round-off, which DQreg's stopping test grows to
+    # ~1e-4 N·m (README, Reproducibility), until primitive s runs on the heavier arm.
+    explore = SMALL["controller"]["initial_explore"]
+    np.testing.assert_array_equal(payload["tau_trace"][:, :explore], base["tau_trace"][:, :explore])
+    np.testing.assert_allclose(payload["tau_trace"][:, :s + 1], base["tau_trace"][:, :s + 1], atol=1e-3)
+    before = np.abs(payload["pose_trace"][ran, :s] - base["pose_trace"][ran, :s]).max()
+    assert before < 1e-4, before
     moved = np.abs(payload["pose_trace"][ran, s] - base["pose_trace"][ran, s]).max(axis=-1)
-    assert np.all(moved > 1e-6), moved  # primitive s ran on the heavier arm
+    print(f"before the event ≤ {before:.2g}; after primitive {s}: ≥ {moved.min():.2g}")
+    assert np.all(moved > 10 * before + 1e-5), (moved, before)  # primitive s ran on the heavier arm
     assert "events" not in study.run(cfg_of(SMALL), progress=False).metrics
 
 

@@ -89,7 +89,8 @@ def test_a_lift_ramps_the_hold_to_the_new_pose(execute):
         _, _, after = execute(q, tau, primitives.Actuation(jnp.asarray(g0, dtype), lift, no))
         lift = jnp.asarray(gravity_torque(PAPER, np.asarray(after)) - g0, dtype)
     # from rest where it ended, no wave, at the hold plus the lift: it stays
-    moved, still, _ = execute(after, jnp.zeros_like(tau), primitives.Actuation(jnp.asarray(g0, dtype) + lift, 0 * lift, no))
+    hold = primitives.Actuation(jnp.asarray(g0, dtype) + lift, 0 * lift, no)
+    moved, still, _ = execute(after, jnp.zeros_like(tau), hold)
     assert np.max(np.asarray(dq.dist(still, moved))) < 1e-3
     assert np.all(np.abs(np.asarray(after - q)).max(-1) > 0.1)  # it did move
 

@@ -138,7 +138,8 @@ def test_the_model_based_baseline_keeps_the_arms_numbers_as_constants():
     other = config.replace(base, {"arm.damping": (0.5, 0.5, 0.5), "primitive.brake_damping": 20.0})
     assert config.program_key(base) == config.program_key(other)
     assert config.program_key(base, "model_based") != config.program_key(other, "model_based")
-    late = [config.from_dict(config.SweepConfig, {**SMALL, "events": [{"at": at, "mass_scale": [1, 1, 2]}]}) for at in (3, 9)]
+    late = [config.from_dict(config.SweepConfig, {**SMALL, "events": [{"at": at, "mass_scale": [1, 1, 2]}]})
+            for at in (3, 9)]
     assert config.program_key(late[0]) == config.program_key(late[1])
     with pytest.raises(ValueError, match="shape the compiled programs"):
         sweep.run_cells([base, other], "model_based")
