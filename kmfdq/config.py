@@ -484,12 +484,12 @@ def program_key(cfg: SweepConfig, controller: str | None = None) -> SweepConfig:
     at their defaults; the arm's numbers are its preset's. Studies with equal keys run one program."""
     keys = traced(controller)
     default = SweepConfig(arm=cfg.arm)
-    reset = {k: get(default, k) for k in keys if k not in PHYSICS}
-    if "primitive.brake_damping" in keys:
-        reset["primitive.brake_damping"] = Primitive().brake_damping
+    reset = {k: get(default, k) for k in keys if not k.startswith("arm.")}
+    arm_keys = [k for k in keys if k.startswith("arm.")]
+    if arm_keys:
         try:  # the preset's own numbers; an arm of one's own (a DH table without a preset) keeps its
             preset = Arm(preset=cfg.arm.preset, dh=cfg.arm.dh, convention=cfg.arm.convention)
-            reset.update({k: get(SweepConfig(arm=preset), k) for k in PHYSICS if k.startswith("arm.")})
+            reset.update({k: get(SweepConfig(arm=preset), k) for k in arm_keys})
         except ConfigError:
             pass
     reset.update(seed=default.seed, trials=default.trials, **{"run.checkpoint_s": default.run.checkpoint_s})

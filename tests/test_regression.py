@@ -57,12 +57,11 @@ def _slsqp_best(request, q_d, Q, A=None, tau=None):
     import scipy
 
     shipped = json.loads(SLSQP_SHIPPED.read_text()) if SLSQP_SHIPPED.is_file() else {}
-    entry = shipped.get(_problems_hash(q_d, Q, A, tau))
-    if entry is not None:
-        return np.array([np.nan if b is None else b for b in entry["best"]], np.float64), entry["median_ms"]
     key = f"kmfdq/regression/slsqp/{_problems_hash(q_d, Q, A, tau, salt=scipy.__version__.encode())}"
     cache = getattr(request.config, "cache", None) if request is not None else None
-    hit = cache.get(key, None) if cache is not None else None
+    hit = shipped.get(_problems_hash(q_d, Q, A, tau))
+    if hit is None and cache is not None:
+        hit = cache.get(key, None)
     if hit is not None:
         return np.array([np.nan if b is None else b for b in hit["best"]], np.float64), hit["median_ms"]
     best, runs = ref.slsqp_reference(q_d, Q, A, tau, formulations=("dist",))
@@ -72,10 +71,15 @@ def _slsqp_best(request, q_d, Q, A=None, tau=None):
     return best, median_ms
 
 
+def _slsqp_index(kind):
+    """The problems of the free set that SLSQP is compared on: the first N_SLSQP / 3 of each kind."""
+    return np.concatenate([np.flatnonzero(kind == kd)[: N_SLSQP // 3] for kd in ("reachable", "near", "unreachable")])
+
+
 def _slsqp_problems():
     """The problems the SLSQP tests compare on (the free and the bounded sets), as (q_d, Q, A, tau)."""
     q_d, Q, kind, _ = ref.make_problems(2024, N)
-    idx = np.concatenate([np.flatnonzero(kind == kd)[: N_SLSQP // 3] for kd in ("reachable", "near", "unreachable")])
+    idx = _slsqp_index(kind)
     bq, bQ, _, _ = ref.make_problems(77, N)
     A, tau = _bounds(78, bq, bQ)
     b = np.arange(N_SLSQP_BOUNDED)
@@ -147,8 +151,7 @@ def test_native_residual_matches_reference(free):
 def test_against_slsqp(free, record_metric, request):
     """Residual ≤ SLSQP's + 1e-6 in ≥ 99% of 510 problems (SLSQP ftol 1e-10 on dist, float64 numpy
     objective with analytic gradient, started from the same guess and from w = 0, best of the two)."""
-    idx = np.concatenate([np.flatnonzero(free["kind"] == kd)[: N_SLSQP // 3]
-                          for kd in ("reachable", "near", "unreachable")])  # as _slsqp_problems
+    idx = _slsqp_index(free["kind"])
     q_d, Q = free["q_d"][idx], free["Q"][idx]
     best, slsqp_ms = _slsqp_best(request, q_d, Q)
     diff = free["ours"][idx] - best

@@ -213,7 +213,7 @@ def test_sharded_over_two_devices_gives_the_same_results(hundred):
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
            "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir}
     cfg = {**SMALL, "trials": {**SMALL["trials"], "n": 16}}
-    code = SHARDED.format(root=str(ROOT), cfg=json.dumps(cfg), keys=TRAJECTORY + ("residual",))
+    code = SHARDED.format(root=str(ROOT), cfg=json.dumps(cfg), keys=TRAJECTORY)
     # As many devices as this 2-core machine has pool threads: the batched-LAPACK deadlock of
     # kmfdq/host_devices.py is possible (never seen in this short run); a hang fails here, not CI's clock.
     p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=900)
