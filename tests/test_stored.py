@@ -72,3 +72,21 @@ def test_without_a_store_the_function_is_called_as_it_is(monkeypatch):
     f(x, 1.0)
     f(Pair(jax.random.key(0), jnp.ones((2, 2))), 1.0)
     assert len(traces) == 1  # jit's own cache
+
+
+def test_an_entry_point_keeps_the_compilation_cache_its_process_already_uses(monkeypatch, tmp_path):
+    """``compile_cache.enable()`` without a path (what the experiments call) leaves a cache this process
+    set, as the test session's: before, a study run in-process moved every later compile to
+    ~/.cache/kmfdq/jax, and stored programs with it; a path or $JAX_COMPILATION_CACHE_DIR still wins."""
+    from kmfdq import compile_cache
+
+    before = jax.config.jax_compilation_cache_dir
+    assert before
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+    try:
+        assert str(compile_cache.enable()) == before and jax.config.jax_compilation_cache_dir == before
+        monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "env"))
+        assert compile_cache.enable() == tmp_path / "env"
+        assert compile_cache.enable(tmp_path / "arg") == tmp_path / "arg"
+    finally:
+        jax.config.update("jax_compilation_cache_dir", before)
