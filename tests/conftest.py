@@ -61,10 +61,15 @@ def record_metric():
     return _record
 
 
-# The files that compile the most programs, first: pytest-xdist hands whole files (``--dist loadfile``) to
-# the two workers in collection order, so the long ones start early and the short ones fill in at the end.
-SLOW_FILES = ("test_gravity.py", "test_events.py", "test_regression.py", "test_regression_edges.py", "test_robot.py",
-              "test_hosts.py", "test_model_based.py", "test_sweep.py", "test_grid.py")
+# The order files start in, longest first (measured), for ``--dist loadfile --no-loadscope-reorder``
+# (pyproject.toml; without the second flag xdist sorts files by test count): each worker takes two files
+# at the start and then the next one whenever it finishes one. test_events compiles the small study's
+# programs first and test_sweep follows it on the same worker; the other worker's files that run those
+# programs start after both, so they load them from the cache instead of compiling them a second time.
+SLOW_FILES = ("test_events.py", "test_robot.py", "test_sweep.py", "test_gravity.py", "test_hosts.py",
+              "test_compare.py", "test_grid.py", "test_model_based.py", "test_regression_edges.py", "test_dq.py",
+              "test_regression.py", "test_controller.py", "test_arm.py", "test_quat.py", "test_checkpoint.py",
+              "test_baselines.py")
 
 
 def pytest_collection_modifyitems(config, items):
