@@ -72,6 +72,7 @@ rank-deficient Ψ (repeated or identity observations) still gives finite gradien
 
 from __future__ import annotations
 
+import functools
 import math
 
 from typing import NamedTuple
@@ -447,6 +448,7 @@ def _attach_bwd(res, w_bar):
 _attach.defvjp(_attach_fwd, _attach_bwd)
 
 
+@functools.partial(jax.jit, static_argnames=("max_iter",))
 def dqreg(q_d: Array, Q: Array, A: Array | None = None, tau_max: Array | None = None, *,
           max_iter: int = MAX_ITER, tol: float | None = None) -> DQRegResult:
     """DQreg(q_d, Q) = argmin_w DQdist(q_d, DQLC(Q, w)) (eqs. 16–17, 23), optionally with |A·w| ≤ τ.
