@@ -15,6 +15,7 @@ from kmfdq import hosts, study
 from support import SMALL
 
 ROOT = Path(__file__).resolve().parents[1]
+CONTROLLER = "kmf_linear"
 
 
 def test_blocks_cover_the_trials_once_in_order():
@@ -39,10 +40,15 @@ def cli(args, **kw):
 
 def test_two_processes_give_the_trials_of_one(tmp_path):
     cfg = tmp_path / "small.yaml"
-    cfg.write_text(yaml.safe_dump(SMALL))  # the harness tests' programs: compiled once, cached
-    a = study.run(str(cfg), progress=False).arrays  # one process (this one, one device)
+    cfg.write_text(yaml.safe_dump(SMALL))
+    # The cheapest model-free controller to compile (no DQreg): which trials a process runs and how its
+    # arrays reach process 0 do not depend on the controller, and the second process compiles every
+    # program afresh (its device is another one, so the compilation cache's keys differ). Its programs
+    # for this config are test_compare's, compiled once and cached.
+    a = study.run(str(cfg), CONTROLLER, progress=False).arrays  # one process (this one, one device)
     group = ["--coordinator", f"127.0.0.1:{free_port()}", "--num-processes", "2"]
-    procs = [cli(["--config", str(cfg), "--out", str(tmp_path / "two"), *group, "--process-id", str(i)])
+    procs = [cli(["--config", str(cfg), "--controller", CONTROLLER, "--out", str(tmp_path / "two"), *group,
+                  "--process-id", str(i)])
              for i in (0, 1)]
     outs = [p.communicate(timeout=600)[0] for p in procs]
     assert [p.returncode for p in procs] == [0, 0], [o[-3000:] for o in outs]
@@ -55,11 +61,11 @@ def test_two_processes_give_the_trials_of_one(tmp_path):
     np.testing.assert_allclose(a["tau_trace"][:, :explore], b["tau_trace"][:, :explore], atol=1e-5)
     # The outcomes. A program compiled under jax.distributed can round differently from the one
     # process's (the first model-based torques differed by 1e-5 in 5 of the default study's
-    # 100 trials), and the closed loop may amplify that; on this machine all 8 trials agree.
+    # 100 trials), and the closed loop may amplify that.
     same = (a["steps"] == b["steps"]) & (a["reason"] == b["reason"]) & (a["reached"] == b["reached"])
     assert same.sum() >= 7, (a["steps"], b["steps"], a["reason"], b["reason"])
     m = yaml.safe_load((tmp_path / "two" / "metrics.json").read_text())
-    assert m["processes"] == 2 and m["devices"] == 2 and m["trials"] == 8
+    assert m["processes"] == 2 and m["devices"] == 2 and m["trials"] == 8 and m["controller"] == CONTROLLER
 
 
 def test_a_group_needs_all_three_flags(tmp_path):
