@@ -21,6 +21,7 @@ from kmfdq.robot import LINK_RADIUS, Arm, geometry, link_fields
 
 __all__ = [
     "INSTANCE_FIELDS",
+    "instance_axes",
     "Variation",
     "Change",
     "mjcf",
@@ -145,9 +146,13 @@ def instances(model: mjx.Model, arm: Arm, var: Variation) -> tuple[mjx.Model, mj
         raise ValueError(f"link_scale and link_masses must both be (B, {arm.n}), got {scale.shape} and {masses.shape}")
     fields = link_fields(arm, scale, masses, xp=jnp)
     batched = model.replace(**{k: v.astype(getattr(model, k).dtype) for k, v in fields.items()})
-    in_axes = jax.tree_util.tree_map(lambda _: None, model)
-    in_axes = in_axes.replace(**{k: 0 for k in fields})
-    return batched, in_axes
+    return batched, instance_axes(model)
+
+
+def instance_axes(model: mjx.Model) -> mjx.Model:
+    """The vmap in_axes of :func:`instances`' batched model (0 on INSTANCE_FIELDS, None elsewhere),
+    without computing an instance (op by op, that costs a program per operation)."""
+    return jax.tree_util.tree_map(lambda _: None, model).replace(**{k: 0 for k in INSTANCE_FIELDS})
 
 
 class Change(NamedTuple):

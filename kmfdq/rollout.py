@@ -207,9 +207,7 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller | Family, chunk: i
 
     _, base = arm.build(desc)
     dtype = base.body_pos.dtype
-    one = jnp.ones((1, desc.n))
-    _, in_axes = arm.instances(base, desc, arm.Variation(one, one))
-    in_axes = in_axes.replace(dof_damping=0)  # with_physics'
+    in_axes = arm.instance_axes(base).replace(dof_damping=0)  # with_physics'
     mesh = trial_mesh(devices)
     local = functools.partial(jax.shard_map, mesh=mesh, check_vma=False)
 
