@@ -470,6 +470,9 @@ def dqreg(q_d: Array, Q: Array, A: Array | None = None, tau_max: Array | None = 
       ``jax.vmap`` it for batches (over any of q_d, Q, A, tau_max). The dtype is that of Q (float32
       by default, float64 under ``JAX_ENABLE_X64``); reverse-mode gradients flow to q_d, Q, A and
       tau_max by implicit differentiation.
+
+    Jitted (``max_iter`` static): a process traces the solver once per shape and dtype, however many
+    programs call it.
     """
     Q = jnp.asarray(Q)
     if not jnp.issubdtype(Q.dtype, jnp.floating):

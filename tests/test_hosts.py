@@ -43,8 +43,8 @@ def test_two_processes_give_the_trials_of_one(tmp_path):
     cfg.write_text(yaml.safe_dump(SMALL))
     # The cheapest model-free controller to compile (no DQreg): which trials a process runs and how its
     # arrays reach process 0 do not depend on the controller, and the second process compiles every
-    # program on every run (on CPU the cache key holds the device, and only process 0 writes the cache). Its programs
-    # for this config are test_compare's, compiled once and cached.
+    # program on every run (on CPU the cache key holds the device, and only process 0 writes the
+    # cache). Its programs for this config are test_compare's, compiled once and cached.
     a = study.run(str(cfg), CONTROLLER, progress=False).arrays  # one process (this one, one device)
     group = ["--coordinator", f"127.0.0.1:{free_port()}", "--num-processes", "2"]
     procs = [cli(["--config", str(cfg), "--controller", CONTROLLER, "--out", str(tmp_path / "two"), *group,
