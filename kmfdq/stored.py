@@ -1,13 +1,11 @@
-"""A study's jitted programs kept on disk, compiled (``jax.experimental.serialize_executable``) and as
-serialized StableHLO (``jax.export``), so that a process which finds them skips tracing, lowering and
-XLA: a warm start then costs the load of the compiled code, not the seconds of Python tracing an MJX
-step takes.
+"""A study's jitted programs kept on disk as serialized StableHLO (``jax.export``), so that a process
+which finds them skips tracing and lowering them: a warm start then costs XLA's load of the compiled
+code from the persistent cache, not the seconds of Python tracing an MJX step takes.
 
 ``stored(fn, name, key, donate)`` wraps a jitted function of pytrees. At its first call for a given
-input structure, shapes and shardings it looks for its files under the store (``directory()``). The
-executable (``.exe``) found: it is loaded and called. Else the StableHLO (``.bin``) found: it is
-deserialized and compiled. Neither: ``fn`` is exported (traced once, as jit would), then compiled; both
-files are written (the executable only from a fresh XLA compile, see ``_load_or_export``). ``key`` must name everything the program depends on besides its inputs (the study's program
+input structure, shapes and shardings it looks for its file under the store (``directory()``). Found:
+the program is deserialized and called. Not found: ``fn`` is exported (traced once, as jit would) and
+written. ``key`` must name everything the program depends on besides its inputs (the study's program
 key, the controller, ...); :func:`source_key` adds kmfdq's own source, the library versions and the
 JAX settings, so an edit or an upgrade never runs a stale program. Typed PRNG keys cross the boundary
 as their raw key data.
@@ -15,18 +13,15 @@ as their raw key data.
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import os
 import pickle
 import re
-import time
 from pathlib import Path
 from typing import Callable
 
 import jax
 import jax.numpy as jnp
-from jax.experimental import serialize_executable
 
 __all__ = ["stored", "directory", "source_key"]
 
@@ -105,15 +100,6 @@ def _load_or_export(fn, name, key, args, leaves, tree, store: Path, donate):
     tree_text = re.sub(r" at 0x[0-9a-f]+", "", repr(tree))  # MJX's contact node prints object addresses
     ident = hashlib.sha256(f"{key}|{source_key()}|{tree_text}|{_signature(leaves)}".encode()).hexdigest()[:24]
     path = store / f"{name}-{ident}.bin"
-    exe = path.with_suffix(".exe")
-    if exe.is_file():
-        try:
-            return _load_executable(exe)
-        except Exception:  # an interrupted write, another version: compile it afresh
-            exe.unlink(missing_ok=True)
-    raw_specs = [jax.ShapeDtypeStruct(jax.random.key_data(x).shape if _is_key(x) else x.shape,
-                                      jax.random.key_data(x).dtype if _is_key(x) else x.dtype,
-                                      sharding=getattr(x, "sharding", None)) for x in leaves]
     if path.is_file():
         try:
             blob = pickle.loads(path.read_bytes())
@@ -132,71 +118,14 @@ def _load_or_export(fn, name, key, args, leaves, tree, store: Path, donate):
             box["keys_out"] = [jax.random.key_impl(x) if _is_key(x) else None for x in out_leaves]
             return [jax.random.key_data(x) if _is_key(x) else x for x in out_leaves]
 
+        raw_specs = [jax.ShapeDtypeStruct(jax.random.key_data(x).shape if _is_key(x) else x.shape,
+                                          jax.random.key_data(x).dtype if _is_key(x) else x.dtype,
+                                          sharding=getattr(x, "sharding", None)) for x in leaves]
         exported = jax.export.export(jax.jit(flat_fn))(*raw_specs)
         out_tree, keys_out = box["out_tree"], box["keys_out"]
-        _write(path, {"hlo": exported.serialize(), "out_tree": out_tree, "keys_out": keys_out})
-
-    def program(*raw):
-        return exported.call(*raw)
-
-    # A name of its own gives the program a persistent-cache key of its own (the key starts with it), so
-    # the compile below is a fresh one unless this very file was lost; a cache hit is not written as an
-    # executable, since jaxlib re-serializes a cache-loaded CPU executable without some of its kernels.
-    program.__name__ = program.__qualname__ = f"stored_{name}_{ident}"
+        store.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        tmp.write_bytes(pickle.dumps({"hlo": exported.serialize(), "out_tree": out_tree, "keys_out": keys_out}))
+        os.replace(tmp, path)
     donated = tuple(i for i, d in enumerate(donate(args) if donate else []) if d)
-    compiled, fresh = _compile_fresh(program, donated, raw_specs)
-    if fresh:
-        try:
-            _write_executable(exe, compiled, out_tree, keys_out)
-        except Exception:  # a backend that cannot serialize its executables: the StableHLO file serves
-            pass
-    return compiled, out_tree, keys_out
-
-
-def _write_executable(path: Path, compiled, out_tree, keys_out) -> None:
-    payload, in_tree, out_flat = serialize_executable.serialize(compiled)
-    devices = [d.id for d in compiled.input_shardings[0][0]._device_assignment]
-    _write(path, {"exe": payload, "in_tree": in_tree, "out_flat": out_flat, "devices": devices,
-                  "out_tree": out_tree, "keys_out": keys_out})
-
-
-def _load_executable(path: Path):
-    """A compiled program from its file: no tracing, lowering, XLA or cache-key hashing (counted as XLA
-    time in ``provenance``, as a persistent-cache load is)."""
-    t = time.perf_counter()
-    _linalg_ready()
-    blob = pickle.loads(path.read_bytes())
-    by_id = {d.id: d for d in jax.devices()}
-    compiled = serialize_executable.deserialize_and_load(blob["exe"], blob["in_tree"], blob["out_flat"],
-                                                         execution_devices=[by_id[i] for i in blob["devices"]])
-    jax.monitoring.record_event_duration_secs("/jax/core/compile/backend_compile_duration", time.perf_counter() - t)
-    return compiled, blob["out_tree"], blob["keys_out"]
-
-
-def _compile_fresh(program, donated, specs):
-    """``program`` compiled, and whether XLA compiled it (not a persistent-cache load)."""
-    hits = []
-
-    def on_event(event: str, **_) -> None:
-        if event == "/jax/compilation_cache/cache_hits":
-            hits.append(event)
-
-    jax.monitoring.register_event_listener(on_event)
-    try:
-        return jax.jit(program, donate_argnums=donated).lower(*specs).compile(), not hits
-    finally:
-        jax.monitoring.unregister_event_listener(on_event)
-
-
-@functools.cache
-def _linalg_ready() -> None:
-    """Lower one small linear-algebra program: jaxlib binds its LAPACK kernels at the first such lowering,
-    and an executable loaded without any would call them unbound (a segmentation fault, not an error)."""
-    jax.jit(jnp.linalg.cholesky).lower(jax.ShapeDtypeStruct((1, 1), jnp.float32))
-
-
-def _write(path: Path, blob: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_bytes(pickle.dumps(blob))
-    os.replace(tmp, path)
+    return jax.jit(exported.call, donate_argnums=donated), out_tree, keys_out

@@ -1,12 +1,6 @@
 """Stored programs (``kmfdq.stored``): a program exported once is served from its file by every later
-wrapper, with the same results, pytrees, PRNG keys and donation as the jitted function; its compiled
-executable, kept beside it, serves a new process without lowering or XLA."""
+wrapper, with the same results, pytrees, PRNG keys and donation as the jitted function."""
 
-import os
-import subprocess
-import sys
-import uuid
-from pathlib import Path
 from typing import NamedTuple
 
 import jax
@@ -60,69 +54,14 @@ def test_a_stored_program_is_exported_once_and_then_loaded_with_the_same_results
     assert len(traces) == 3 and other._cache_size() == 2  # other shapes: their own program too
 
 
-def test_damaged_files_are_exported_afresh(store):
+def test_a_damaged_file_is_exported_afresh(store):
     traces = []
-    key = uuid.uuid4().hex  # a program no earlier session compiled: this process compiles it afresh
     x = Pair(jax.random.key(0), jnp.ones((2, 2)))
-    stored.stored(step_counting(traces), "step", key)(x, 1.0)
+    stored.stored(step_counting(traces), "step", "k")(x, 1.0)
     (path,) = store.glob("step-*.bin")
-    for f in (path, path.with_suffix(".exe")):
-        f.write_bytes(b"not a program")
-    out = stored.stored(step_counting(traces), "step", key)(x, 1.0)
+    path.write_bytes(b"not a program")
+    out = stored.stored(step_counting(traces), "step", "k")(x, 1.0)
     assert len(traces) == 2 and np.all(np.isfinite(out[0].x))
-
-
-def test_a_damaged_executable_is_served_from_its_stablehlo_file_and_not_kept_from_the_cache(store):
-    """The compile that follows loads the program from JAX's persistent cache, and jaxlib re-serializes
-    a cache-loaded CPU executable without some of its kernels (a later process fails with "Function ...
-    not found"), so no executable is kept from it."""
-    traces = []
-    key = uuid.uuid4().hex
-    x = lambda: Pair(jax.random.key(0), jnp.ones((2, 2)))
-    want = stored.stored(step_counting(traces), "step", key)(x(), 3.0)
-    (exe,) = store.glob("step-*.exe")
-    exe.write_bytes(b"not a program")
-    got = stored.stored(step_counting(traces), "step", key)(x(), 3.0)
-    assert len(traces) == 1  # loaded from the .bin, not traced
-    np.testing.assert_array_equal(got[0].x, want[0].x)
-    assert not exe.exists()
-
-
-LINALG = """
-import sys
-from pathlib import Path
-import jax, jax.numpy as jnp, numpy as np
-from kmfdq import stored
-stored.directory = lambda: Path(sys.argv[1])
-def solve(a, b):
-    return jnp.linalg.solve(a @ a.T + jnp.eye(4), b), jnp.linalg.cholesky(a @ a.T + jnp.eye(4))
-traces = []
-fn = jax.jit(lambda a, b: (traces.append(1), solve(a, b))[1], donate_argnums=1)
-a = jnp.arange(16.0).reshape(4, 4) / 10
-b = jnp.ones((4, 2))
-out = stored.stored(fn, "solve", sys.argv[2], lambda args: [False, True])(a, b)
-assert b.is_deleted()  # donated, as jit would
-np.save(sys.argv[3], np.concatenate([np.ravel(o) for o in out]))
-print(len(traces), len(list(Path(sys.argv[1]).glob("solve-*.exe"))))
-"""
-
-
-def test_a_new_process_runs_the_kept_executable_of_a_linear_algebra_program(tmp_path):
-    """The path a warm start takes, in a process that never lowered anything: jaxlib binds its LAPACK
-    kernels at the first lowering of a linear-algebra op, and an executable loaded before any such
-    lowering called them unbound (a segmentation fault)."""
-    script = tmp_path / "linalg.py"
-    script.write_text(LINALG)
-    key = uuid.uuid4().hex
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
-    run = lambda out: subprocess.run([sys.executable, str(script), str(tmp_path / "store"), key, str(out)],
-                                     capture_output=True, text=True, env=env)
-    first, second = run(tmp_path / "a.npy"), run(tmp_path / "b.npy")
-    assert first.returncode == 0, first.stderr[-2000:]
-    assert second.returncode == 0, second.stderr[-2000:]
-    assert first.stdout.split() == ["1", "1"]  # traced, compiled, kept
-    assert second.stdout.split() == ["0", "1"]  # loaded: not traced
-    np.testing.assert_array_equal(np.load(tmp_path / "a.npy"), np.load(tmp_path / "b.npy"))
 
 
 def test_without_a_store_the_function_is_called_as_it_is(monkeypatch):
