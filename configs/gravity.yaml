@@ -20,7 +20,7 @@ controller:
   k: 4
   memory: 256                 # room for every primitive of a trial
   holding: learned            # a braked look after every moving primitive; probes of +probe·limit per joint
-  probe: 0.05
+  probe: 0.1
   reprobe: 0.4
 run:
   chunk: 10

@@ -80,7 +80,7 @@ class ControllerConfig:
     surprise_min: float = 0.005
     forget: str = "surprise"  # after a surprise, older entries are neighbours only when fresh ones run short; "none": never
     holding: str = "none"  # "learned": a holding torque learned from the drift braked looks show (under gravity)
-    probe: float = 0.05  # the holding scheme's probe: ± this fraction of each joint's torque limit
+    probe: float = 0.1  # the holding scheme's probe: ± this fraction of each joint's torque limit
     reprobe: float = 0.4  # ... probe again once the pose is this far (DQdist) from where the last probe ended
     regression: RegressionConfig = RegressionConfig()
 

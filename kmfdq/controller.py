@@ -45,16 +45,13 @@ class Memory(NamedTuple):
     disp: Array  # (M, 8)
     prim: Array  # (M, n)
     count: Array  # () int32, entries ever written
-    lift: Array | None = None  # (M, n) the change of holding torque each primitive needed (holding: learned)
 
 
 class Actuation(NamedTuple):
-    """What a primitive adds to its square wave (per-trial arrays): the torque is
-    ``hold + s(t)·lift + eq. 18``, s going from 0 to 1 along the wave's motion and 1 in the brake
+    """What a primitive adds to its square wave (per-trial arrays): the torque is ``hold + eq. 18``
     (``primitives.execute``)."""
 
-    hold: Array  # (n,) holding torque at the start
-    lift: Array  # (n,) change of the holding torque over the primitive
+    hold: Array  # (n,) holding torque, kept through the primitive
     braked: Array  # () bool: zero wave, the brake on throughout (a braked look: the drift at this hold)
 
 
@@ -63,10 +60,8 @@ class Holding(NamedTuple):
 
     hold: Array  # (n,) the holding torque
     offset: Array  # (n,) the probe's offset on it for the primitive decided last
-    lift: Array  # (n,) the lift of the primitive decided last
     braked: Array  # () bool: the primitive decided last is a braked look
     settle: Array  # () bool: a braked look is due (the arm moved since the last one)
-    entry: Array  # () int32: the memory slot whose lift the next correction goes to, −1: none
     probe: Array  # () int32: the joint (1…n) the next probe look offsets, 0: not probing
     base: Array  # (6,) the drift of the braked look the probe started from
     probes: Array  # (n, 6) the drift of each probe look
@@ -279,12 +274,10 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
             disp=jnp.zeros((m, 8), dtype).at[:, 0].set(1),
             prim=jnp.zeros((m, n_joints), dtype),
             count=jnp.zeros((), jnp.int32),
-            lift=jnp.zeros((m, n_joints), dtype) if learned else None,
         )
         zeros = jnp.zeros((n_joints,), dtype)
         no, i32 = jnp.zeros((), bool), lambda v: jnp.asarray(v, jnp.int32)
-        holding = Holding(hold=zeros, offset=zeros, lift=zeros, braked=no, settle=~no,
-                          entry=i32(-1), probe=i32(0), base=jnp.zeros((6,), dtype),
+        holding = Holding(hold=zeros, offset=zeros, braked=no, settle=~no, probe=i32(0), base=jnp.zeros((6,), dtype),
                           probes=jnp.zeros((n_joints, 6), dtype), drift=jnp.zeros((6, n_joints), dtype),
                           ready=no, since=pose) if learned else None
         return State(
@@ -333,13 +326,9 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
             within=within,
         )
         if learned:
-            # The hold the new pose needs: the same combination of the neighbours' lifts as of their
-            # primitives (least squares: DQreg's own weights measured worse, README).
-            lift = state.memory.lift[idx].T @ lstsq(a, tau)
             j = jnp.arange(n_joints) == hs.probe - 1
             new = new._replace(holding=hs._replace(
-                offset=jnp.where(probing & j, jnp.asarray(probe, dtype), 0).astype(dtype),
-                lift=jnp.where(still, 0, lift).astype(dtype), braked=still))
+                offset=jnp.where(probing & j, jnp.asarray(probe, dtype), 0).astype(dtype), braked=still))
         return tau, new, Decision(done=done, exploring=exploring)
 
     def record(state: State, pose_before: Array, tau: Array, pose_after: Array) -> State:
@@ -352,7 +341,6 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
             disp=mem.disp.at[i].set(achieved),
             prim=mem.prim.at[i].set(tau),
             count=mem.count + 1,
-            lift=mem.lift.at[i].set(state.holding.lift) if learned else None,
         )
         # Surprise: the achieved displacement against the model's own prediction.
         expected = dq.dist(dq.identity(dtype=pose_before.dtype), state.anticipated)
@@ -373,15 +361,14 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
         return jax.tree.map(lambda new, old: jnp.where(frozen, old, new), recorded, state)
 
     def _holding(state: State, recorded: State, y: Array, pose_after: Array) -> State:
-        """The holding scheme's record. A moving primitive is stored with the lift it was sent with, and the
-        hold moves by that lift. A braked look's drift y (6,) corrects the hold (and the lift of the moving
-        primitive before it) by the least-squares −drift⁺·y. When no drift matrix has been measured yet, or
-        the pose is ``reprobe`` from where it was, the look starts a probe instead: n more braked looks,
-        each at +probe on one joint, give the drift matrix by finite differences, then the correction."""
+        """The holding scheme's record. A moving primitive keeps the hold, and a braked look follows it: its
+        drift y (6,) corrects the hold by the least-squares −drift⁺·y. When no drift matrix has been
+        measured yet, or the pose is ``reprobe`` from where it was, the look starts a probe instead: n more
+        braked looks, each at +probe on one joint, give the drift matrix by finite differences, then the
+        correction."""
         hs = state.holding
         dtype = y.dtype
-        moving = recorded._replace(holding=hs._replace(hold=hs.hold + hs.lift, settle=jnp.ones((), bool),
-                                                       entry=state.memory.count % m))
+        moving = recorded._replace(holding=hs._replace(settle=jnp.ones((), bool)))
         probing = hs.probe > 0
         start = ~probing & hs.settle & (~hs.ready | (dq.dist(pose_after, hs.since) > cfg.reprobe))
         probes = jnp.where(probing, hs.probes.at[jnp.maximum(hs.probe - 1, 0)].set(y), hs.probes)
@@ -391,12 +378,8 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
         fixed = ~(probing | start) | last  # a correction now: an ordinary look, or the probe's last
         fix = jnp.where(fixed, -lstsq(drift, jnp.where(last, hs.base, y)), 0)
         hold_ = jnp.clip(hs.hold + fix, -jnp.asarray(limit, dtype), jnp.asarray(limit, dtype))
-        mem = state.memory
-        correct = fixed & (hs.entry >= 0)
-        lift = jnp.where(correct, mem.lift.at[jnp.maximum(hs.entry, 0)].add(hold_ - hs.hold), mem.lift)
-        looked_ = state._replace(memory=mem._replace(lift=lift), holding=hs._replace(
+        looked_ = state._replace(holding=hs._replace(
             hold=hold_, settle=last,  # after the probe's correction, one more braked look
-            entry=jnp.where(fixed, -1, hs.entry),
             probe=jnp.where(start, 1, jnp.where(last, 0, hs.probe + probing)),
             base=jnp.where(start, y, hs.base), probes=probes, drift=drift, ready=hs.ready | last,
             since=jnp.where(last, pose_after, hs.since)))
@@ -413,9 +396,9 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
                               within=jnp.zeros_like(state.within))
 
     def actuation(state: State) -> Actuation:
-        """The holding torque (with the probe's offset), its lift, and whether the primitive is a braked look."""
+        """The holding torque (with the probe's offset) and whether the primitive is a braked look."""
         hs = state.holding
-        return Actuation(hs.hold + hs.offset, hs.lift, hs.braked)
+        return Actuation(hs.hold + hs.offset, hs.braked)
 
     return Controller(init, decide, record, summary, retarget,
                       explore_max=cfg.initial_explore + cfg.reexplore_max,

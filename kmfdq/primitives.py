@@ -7,8 +7,8 @@ wave of eq. 18 from rest for ``Primitive.duration`` seconds and then lets the ar
 switched on for a fixed time.  One ``lax.scan`` runs both phases.
 
 Under gravity a controller may add an :class:`Actuation`: a holding torque kept through the whole
-primitive, a change of it ramped in over the wave (the hold the new pose needs), and a braked look
-(zero wave, brake on throughout: the arm's drift at that hold, slowed to a measurable creep).
+primitive, and a braked look (zero wave, brake on throughout: the arm's drift at that hold, slowed to
+a measurable creep).
 """
 
 from __future__ import annotations
@@ -80,38 +80,32 @@ def execute(model: mjx.Model, data: mjx.Data, tau, prim: Primitive, dt: float,
     """Runs primitive tau (n_joints,) (eq. 18, clipped to the torque limit) from rest, then the brake; one lax.scan.
 
     dt must be the model's time step as a Python float (``Arm.timestep``); prim and dt are
-    static (jit with static_argnames=("prim", "dt")).  With ``act`` the holding torque and its lift
-    are added (the sum clipped to the limit) and a braked look keeps the brake on throughout.
+    static (jit with static_argnames=("prim", "dt")).  With ``act`` the holding torque is added (the
+    sum clipped to the limit) and a braked look keeps the brake on throughout.
     ``brake_damping`` (a traced value, say a trial's) replaces ``prim.brake_damping``.
     Returns the data after the brake, passed through mjx.forward so that its site poses belong to
     its final qpos (as reset's do), with the same dtypes as the input so that feeding it back to the
     jitted function does not retrace.
     """
     factor, braking = schedule(prim, dt)
-    n_wave = n_steps(prim, dt)[0]
-    # the lift follows the wave's own motion: from rest, accelerated, braked to rest (2u², then 1 − 2(1 − u)²)
-    u = np.minimum(1.0, (np.arange(factor.size) + 1.0) / max(n_wave, 1))
-    ramp = np.where(u <= 0.5, 2 * u**2, 1 - 2 * (1 - u) ** 2)
     lo, hi = model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1]
     tau = jnp.clip(jnp.asarray(tau, data.ctrl.dtype), lo, hi)
     normal = model.dof_damping
     braked = jnp.full_like(normal, prim.brake_damping if brake_damping is None else brake_damping)
 
     def step(d, x):
-        f, brake, s = x if act is not None else (*x, None)
+        f, brake = x
         if act is None:
             m = model.replace(dof_damping=jnp.where(brake, braked, normal))
             ctrl = f * tau
         else:
             m = model.replace(dof_damping=jnp.where(brake | act.braked, braked, normal))
-            ctrl = jnp.clip(act.hold + s * act.lift + jnp.where(act.braked, 0, f * tau), lo, hi)
+            ctrl = jnp.clip(act.hold + jnp.where(act.braked, 0, f * tau), lo, hi)
         d = d.replace(ctrl=ctrl.astype(d.ctrl.dtype))
         return _like(mjx.step(m, d), d), None
 
     dtype = data.ctrl.dtype
     xs = (jnp.asarray(factor, dtype), jnp.asarray(braking))
-    if act is not None:
-        xs += (jnp.asarray(ramp, dtype),)
     out, _ = jax.lax.scan(step, data, xs)
     # mjx.step leaves positions-derived fields (site poses) at the last step's start: bring them up to date
     return _like(mjx.forward(model, out), data)

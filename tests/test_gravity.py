@@ -59,13 +59,13 @@ def test_the_gravity_torque_holds_the_arm_and_no_torque_lets_it_sag(model, execu
     assert np.all(np.abs(g[:, 2]) > 1.0) and np.allclose(g[:, :2], 0, atol=1e-9)  # only joint 3 carries load
     dtype = ambient_dtype()
     zero, no = jnp.zeros((4, 3), dtype), jnp.zeros((4,), bool)
-    start, _, _ = execute(jnp.asarray(q, dtype), zero, primitives.Actuation(zero, zero, no))
+    start, _, _ = execute(jnp.asarray(q, dtype), zero, primitives.Actuation(zero, no))
     for braked in (False, True):
-        held = execute(jnp.asarray(q, dtype), zero, primitives.Actuation(jnp.asarray(g, dtype), zero, no | braked))[1]
+        held = execute(jnp.asarray(q, dtype), zero, primitives.Actuation(jnp.asarray(g, dtype), no | braked))[1]
         assert np.max(np.asarray(dq.dist(held, start))) < 1e-4
-    sag = execute(jnp.asarray(q, dtype), zero, primitives.Actuation(zero, zero, no))[1]
+    sag = execute(jnp.asarray(q, dtype), zero, primitives.Actuation(zero, no))[1]
     assert np.min(np.asarray(dq.dist(sag, start))) > 0.05
-    braked = execute(jnp.asarray(q, dtype), zero, primitives.Actuation(zero, zero, ~no))[1]
+    braked = execute(jnp.asarray(q, dtype), zero, primitives.Actuation(zero, ~no))[1]
     creep = np.asarray(dq.dist(braked, start))
     assert np.all(creep > 1e-3) and np.all(creep < 0.1 * np.asarray(dq.dist(sag, start)))  # the brake slows it
 
@@ -74,25 +74,6 @@ def test_the_gravity_torque_holds_the_arm_and_no_torque_lets_it_sag(model, execu
     still = np.asarray(dq.dist(rest(jnp.asarray(q, dtype), jnp.asarray(g, dtype)), start))
     slid = np.asarray(dq.dist(rest(jnp.asarray(q, dtype), zero), start))
     assert np.max(still) < 1e-4 and np.min(slid) > 1e-2  # a 1 s rest: held at G, creeping without it
-
-
-def test_a_lift_ramps_the_hold_to_the_new_pose(execute):
-    """The hold plus a lift of G(after) − G(before) leaves a moved arm held at its new pose (the module's
-    one execute program, four poses)."""
-    dtype = ambient_dtype()
-    q = jnp.asarray([[0.3, -0.4, 0.5], [-1.0, 0.8, -0.3], [2.0, 0.2, 1.2], [0.0, -1.0, -0.9]], dtype)
-    tau = jnp.asarray([[0.0, 0.0, 1.0], [0.5, 0.0, -1.0], [0.0, 1.0, 1.0], [-1.0, 0.0, 1.0]], dtype)
-    g0 = gravity_torque(PAPER, np.asarray(q))
-    no = jnp.zeros((4,), bool)
-    lift = jnp.zeros((4, 3), dtype)
-    for _ in range(4):  # the lift the pose it ends at needs, by fixed-point iteration
-        _, _, after = execute(q, tau, primitives.Actuation(jnp.asarray(g0, dtype), lift, no))
-        lift = jnp.asarray(gravity_torque(PAPER, np.asarray(after)) - g0, dtype)
-    # from rest where it ended, no wave, at the hold plus the lift: it stays
-    hold = primitives.Actuation(jnp.asarray(g0, dtype) + lift, 0 * lift, no)
-    moved, still, _ = execute(after, jnp.zeros_like(tau), hold)
-    assert np.max(np.asarray(dq.dist(still, moved))) < 1e-3
-    assert np.all(np.abs(np.asarray(after - q)).max(-1) > 0.1)  # it did move
 
 
 def test_the_probe_measures_the_drift_matrix_and_finds_the_hold_in_a_linear_world():
@@ -160,7 +141,7 @@ def test_on_the_mjx_arm_the_probe_finds_the_gravity_torque_without_the_model():
     q5 = np.asarray(trace.qpos[4])
     g = gravity_torque(PAPER, q5)
     assert np.all(np.abs(q5 - q0).max(-1) < 0.15)  # the braked looks let it creep, no more
-    hold = np.asarray(carry.cstate.holding.hold) - np.asarray(carry.cstate.holding.lift)  # before the sixth's lift
+    hold = np.asarray(carry.cstate.holding.hold)
     np.testing.assert_allclose(hold, g, atol=0.05 * np.abs(g).max() + 0.02)
 
 
