@@ -145,6 +145,8 @@ def instances(model: mjx.Model, arm: Arm, var: Variation) -> tuple[mjx.Model, mj
     if scale.ndim != 2 or scale.shape[-1] != arm.n or masses.shape != scale.shape:
         raise ValueError(f"link_scale and link_masses must both be (B, {arm.n}), got {scale.shape} and {masses.shape}")
     fields = link_fields(arm, scale, masses, xp=jnp)
+    # instance_axes names the batched fields without computing them: the two must agree
+    assert set(fields) == set(INSTANCE_FIELDS), (sorted(fields), INSTANCE_FIELDS)
     batched = model.replace(**{k: v.astype(getattr(model, k).dtype) for k, v in fields.items()})
     return batched, instance_axes(model)
 
