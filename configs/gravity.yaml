@@ -18,10 +18,12 @@ primitive:
   brake_damping: 50.0
 controller:
   k: 4
+  initial_explore: 4          # n + 1 exploratory primitives, not 2·(n + 1): each costs a braked look as well
   memory: 256                 # room for every primitive of a trial
   holding: learned            # a braked look after every moving primitive; probes of +probe·limit per joint
   probe: 0.1
   reprobe: 0.4
+  hold_map: 6                 # after a move, the hold predicted from the 2n nearest moves' holds
 run:
   chunk: 10
   lanes: 16

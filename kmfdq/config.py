@@ -82,13 +82,16 @@ class ControllerConfig:
     holding: str = "none"  # "learned": a holding torque learned from the drift braked looks show (under gravity)
     probe: float = 0.1  # the holding scheme's probe: ± this fraction of each joint's torque limit
     reprobe: float = 0.4  # ... probe again once the pose is this far (DQdist) from where the last probe ended
+    hold_map: int | None = None  # ... after a move, the hold predicted from this many nearest moves' holds;
+                                 # None: 2n, 0: the hold kept until the look corrects it
     regression: RegressionConfig = RegressionConfig()
 
     def for_joints(self, n: int) -> "ControllerConfig":
         """These settings for an n-joint arm: k and initial_explore filled in where left to the arm."""
         k = n + 1 if self.k is None else self.k
         explore = 2 * (n + 1) if self.initial_explore is None else self.initial_explore
-        return dataclasses.replace(self, k=k, initial_explore=explore)
+        hold_map = 2 * n if self.hold_map is None else self.hold_map
+        return dataclasses.replace(self, k=k, initial_explore=explore, hold_map=hold_map)
 
     def validate(self, key: str) -> None:
         _check(self.k is None or self.k >= 1, f"{key}.k", "k ≥ 1 nearest neighbours, or null for n + 1")
@@ -115,6 +118,8 @@ class ControllerConfig:
         _check(self.holding in HOLDING, f"{key}.holding", f"one of {list(HOLDING)}, got {self.holding!r}")
         _check(0 < self.probe <= 1, f"{key}.probe", "a fraction of the torque limit in (0, 1]")
         _check(self.reprobe > 0, f"{key}.reprobe", "a distance > 0")
+        _check(self.hold_map is None or self.hold_map >= 0, f"{key}.hold_map",
+               "a count of neighbours ≥ 0, or null for 2n")
         self.regression.validate(f"{key}.regression")
 
 

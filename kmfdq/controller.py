@@ -68,6 +68,7 @@ class Holding(NamedTuple):
     drift: Array  # (6, n) drift over a braked look per N·m of hold error (the last probe's)
     ready: Array  # () bool: a probe has measured ``drift``
     since: Array  # (8,) the pose the last probe ended at (probe again once this far from it)
+    holds: Array  # (M, n) the hold each stored move ran at (the memory's ring order)
 
 
 class State(NamedTuple):
@@ -243,6 +244,22 @@ def linear_regression(desired, psi, a, tau_max) -> LocalFit:
     return LocalFit(tau, anticipated, dq.dist(desired, anticipated))
 
 
+def hold_at(memory: Memory, holds: Array, pose: Array, kh: int, fallback: Array, limit: Array,
+            ridge: float = 1e-2) -> Array:
+    """The hold (n,) at ``pose`` predicted from the kh stored moves nearest to it: an affine least-squares
+    fit of their holds on their start poses' tangent coordinates about ``pose``, ridged so that a direction
+    the neighbours do not span changes nothing; ``fallback`` until kh moves are stored."""
+    idx = nearest(memory, pose, kh)
+    t = tangent(dq.rel(pose, memory.start[idx]))  # (kh, 6)
+    h = holds[idx]  # (kh, n)
+    tc, hc = t - t.mean(0), h - h.mean(0)
+    g = tc.T @ tc
+    lam = ridge * jnp.trace(g) / 6 + jnp.finfo(g.dtype).tiny / jnp.finfo(g.dtype).eps
+    slope = jnp.linalg.solve(g + lam * jnp.eye(6, dtype=g.dtype), tc.T @ hc)  # (6, n)
+    pred = jnp.clip(h.mean(0) - t.mean(0) @ slope, -limit, limit)
+    return jnp.where(memory.count >= kh, pred, fallback)
+
+
 def limits(tau_max, n_joints: int) -> np.ndarray:
     """Per-joint torque limits (n,) from a number or a sequence of n."""
     return np.broadcast_to(np.asarray(tau_max, np.float64), (n_joints,))
@@ -279,7 +296,8 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
         no, i32 = jnp.zeros((), bool), lambda v: jnp.asarray(v, jnp.int32)
         holding = Holding(hold=zeros, offset=zeros, braked=no, settle=~no, probe=i32(0), base=jnp.zeros((6,), dtype),
                           probes=jnp.zeros((n_joints, 6), dtype), drift=jnp.zeros((6, n_joints), dtype),
-                          ready=no, since=pose) if learned else None
+                          ready=no, since=pose,
+                          holds=jnp.zeros((m, n_joints), dtype)) if learned else None
         return State(
             memory=memory,
             explore_left=jnp.asarray(cfg.initial_explore, jnp.int32),
@@ -368,7 +386,11 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
         correction."""
         hs = state.holding
         dtype = y.dtype
-        moving = recorded._replace(holding=hs._replace(settle=jnp.ones((), bool)))
+        holds = hs.holds.at[state.memory.count % m].set(hs.hold)
+        hold_next = hs.hold
+        if cfg.hold_map:
+            hold_next = hold_at(recorded.memory, holds, pose_after, cfg.hold_map, hs.hold, jnp.asarray(limit, dtype))
+        moving = recorded._replace(holding=hs._replace(settle=jnp.ones((), bool), holds=holds, hold=hold_next))
         probing = hs.probe > 0
         start = ~probing & hs.settle & (~hs.ready | (dq.dist(pose_after, hs.since) > cfg.reprobe))
         probes = jnp.where(probing, hs.probes.at[jnp.maximum(hs.probe - 1, 0)].set(y), hs.probes)

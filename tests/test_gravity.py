@@ -10,7 +10,7 @@ import pytest
 
 from kmfdq import arm, dq, primitives, quat, registry, results, rollout
 from kmfdq.config import ControllerConfig, Primitive, SweepConfig
-from kmfdq.controller import from_tangent, kmfdq
+from kmfdq.controller import Memory, from_tangent, hold_at, kmfdq
 from kmfdq.regression import tangent
 from kmfdq.robot import Arm
 
@@ -107,6 +107,41 @@ def test_the_probe_measures_the_drift_matrix_and_finds_the_hold_in_a_linear_worl
     act = ctrl.actuation(state)
     assert bool(act.braked)
     assert float(jnp.max(jnp.abs(tangent(dq.rel(pose, world(pose, act)))))) < 1e-4
+
+
+def moved(pose, y):
+    """The pose whose displacement from ``pose`` (``dq.rel``, in tangent coordinates) is y (6,)."""
+    return dq.from_rt(quat.mul(dq.rotation(pose), dq.rotation(from_tangent(y))), dq.translation(pose) + 2 * y[3:])
+
+
+def test_the_hold_map_predicts_a_hold_that_is_affine_in_the_pose_and_waits_for_enough_moves():
+    """Holds that are an affine function of where the moves started, on a 3-D family of poses (an arm of
+    three joints): the prediction at a pose of that family off to one side of all of them is that
+    function's value (the neighbours' mean, or the nearest one, is not), and until ``kh`` moves are
+    stored the hold is the fallback."""
+    dtype = ambient_dtype()
+    rng = np.random.default_rng(2)
+    m, kh, n = 12, 6, 3
+    base = dq.from_rt(jnp.asarray([0.9, 0.1, 0.3, 0.2], dtype) / jnp.linalg.norm(jnp.asarray([0.9, 0.1, 0.3, 0.2])),
+                      jnp.asarray([0.3, -0.2, 0.5], dtype))
+    span = rng.normal(size=(6, n))
+    t = jnp.asarray((rng.normal(size=(m, n)) * 0.02 + 0.05) @ span.T, dtype)  # every start to one side of the query
+    slope = jnp.asarray(rng.normal(size=(6, n)) * 5, dtype)
+    c = jnp.asarray([0.2, -0.1, 2.4], dtype)
+    holds = c + t @ slope
+    starts = jax.vmap(lambda y: moved(base, y))(t)
+    memory = Memory(start=starts, disp=jnp.zeros_like(starts), prim=jnp.zeros((m, n), dtype),
+                    count=jnp.asarray(m, jnp.int32))
+    limit, fallback = jnp.full((n,), 10.0, dtype), jnp.full((n,), -7.0, dtype)
+    pred = hold_at(memory, holds, base, kh, fallback, limit)
+    err = float(jnp.max(jnp.abs(pred - c)))
+    idx = np.argsort(np.asarray(dq.dist(base, starts)))[:kh]
+    assert err < 0.1 * float(jnp.max(jnp.abs(holds[idx].mean(0) - c)))
+    assert err < 0.1 * float(jnp.max(jnp.abs(holds[idx[0]] - c)))
+    few = memory._replace(count=jnp.asarray(kh - 1, jnp.int32))
+    np.testing.assert_array_equal(np.asarray(hold_at(few, holds, base, kh, fallback, limit)), np.asarray(fallback))
+    grad = jax.grad(lambda h: jnp.sum(hold_at(memory, h, base, kh, fallback, limit)))(holds)
+    assert np.all(np.isfinite(np.asarray(grad)))
 
 
 def small_gravity_cfg(holding: str) -> SweepConfig:
