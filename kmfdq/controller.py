@@ -379,8 +379,9 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
         return jax.tree.map(lambda new, old: jnp.where(frozen, old, new), recorded, state)
 
     def _holding(state: State, recorded: State, y: Array, pose_after: Array) -> State:
-        """The holding scheme's record. A moving primitive keeps the hold, and a braked look follows it: its
-        drift y (6,) corrects the hold by the least-squares −drift⁺·y. When no drift matrix has been
+        """The holding scheme's record. After a moving primitive the hold is predicted at the new pose
+        (:func:`hold_at`, from the holds the ``hold_map`` nearest moves ran at), and a braked look follows:
+        its drift y (6,) corrects the hold by the least-squares −drift⁺·y. When no drift matrix has been
         measured yet, or the pose is ``reprobe`` from where it was, the look starts a probe instead: n more
         braked looks, each at +probe on one joint, give the drift matrix by finite differences, then the
         correction."""
