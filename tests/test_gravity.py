@@ -144,6 +144,38 @@ def test_the_hold_map_predicts_a_hold_that_is_affine_in_the_pose_and_waits_for_e
     assert np.all(np.isfinite(np.asarray(grad)))
 
 
+def test_after_a_move_the_hold_is_the_hold_maps_prediction_and_a_braked_look_follows():
+    """The wiring of ``hold_map``: a moving primitive's record stores the hold it ran at and sets the hold
+    to the prediction at the pose it ended at; with ``hold_map: 0`` the hold is kept."""
+    dtype = ambient_dtype()
+    n, m = 3, 16
+    rng = np.random.default_rng(3)
+    base = dq.from_rt(jnp.asarray([1.0, 0, 0, 0], dtype), jnp.asarray([0.4, 0.1, 0.2], dtype))
+    span = rng.normal(size=(6, n))
+    t = jnp.asarray(rng.normal(size=(m, n)) * 0.05 @ span.T, dtype)
+    starts = jax.vmap(lambda y: moved(base, y))(t)
+    holds = jnp.asarray([0.0, 0.0, 2.0], dtype) + t @ jnp.asarray(rng.normal(size=(6, n)), dtype)
+    after = moved(base, jnp.asarray(np.asarray([0.02, -0.01, 0.01]) @ span.T, dtype))
+    for kh in (6, 0):
+        ctrl = kmfdq(dataclasses.replace(ControllerConfig(), holding="learned", memory=m, hold_map=kh), n, 10.0)
+        state = ctrl.init(jax.random.key(0), base)
+        mem = state.memory._replace(start=starts, disp=starts, prim=jnp.zeros((m, n), dtype),
+                                    count=jnp.asarray(m - 1, jnp.int32))
+        hold = jnp.asarray([0.1, -0.1, 1.5], dtype)
+        state = state._replace(memory=mem, holding=state.holding._replace(
+            holds=holds, hold=hold, settle=jnp.zeros((), bool), ready=jnp.ones((), bool)))
+        tau = jnp.asarray([0.5, -0.5, 0.2], dtype)
+        out = ctrl.record(state, base, tau, after)
+        assert bool(out.holding.settle) and int(out.memory.count) == m
+        np.testing.assert_array_equal(np.asarray(out.holding.holds[m - 1]), np.asarray(hold))
+        if kh:
+            expected = hold_at(out.memory, out.holding.holds, after, kh, hold, jnp.full((n,), 10.0, dtype))
+            np.testing.assert_allclose(np.asarray(out.holding.hold), np.asarray(expected), rtol=1e-5, atol=1e-6)
+            assert float(jnp.max(jnp.abs(out.holding.hold - hold))) > 0.01
+        else:
+            np.testing.assert_array_equal(np.asarray(out.holding.hold), np.asarray(hold))
+
+
 def small_gravity_cfg(holding: str) -> SweepConfig:
     base = SweepConfig()
     return dataclasses.replace(
