@@ -87,7 +87,7 @@ class ControllerConfig:
     regression: RegressionConfig = RegressionConfig()
 
     def for_joints(self, n: int) -> "ControllerConfig":
-        """These settings for an n-joint arm: k and initial_explore filled in where left to the arm."""
+        """These settings for an n-joint arm: k, initial_explore and hold_map filled in where left to the arm."""
         k = n + 1 if self.k is None else self.k
         explore = 2 * (n + 1) if self.initial_explore is None else self.initial_explore
         hold_map = 2 * n if self.hold_map is None else self.hold_map
