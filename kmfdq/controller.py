@@ -253,9 +253,7 @@ def hold_at(memory: Memory, holds: Array, pose: Array, kh: int, fallback: Array,
     t = tangent(dq.rel(pose, memory.start[idx]))  # (kh, 6)
     h = holds[idx]  # (kh, n)
     tc, hc = t - t.mean(0), h - h.mean(0)
-    g = tc.T @ tc
-    lam = ridge * jnp.trace(g) / 6 + jnp.finfo(g.dtype).tiny / jnp.finfo(g.dtype).eps
-    slope = jnp.linalg.solve(g + lam * jnp.eye(6, dtype=g.dtype), tc.T @ hc)  # (6, n)
+    slope = ridge_solve(tc.T @ tc, tc.T @ hc, ridge)  # (6, n)
     pred = jnp.clip(h.mean(0) - t.mean(0) @ slope, -limit, limit)
     return jnp.where(memory.count >= kh, pred, fallback)
 
@@ -387,10 +385,11 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
         correction."""
         hs = state.holding
         dtype = y.dtype
+        lim = jnp.asarray(limit, dtype)
         holds = hs.holds.at[state.memory.count % m].set(hs.hold)
         hold_next = hs.hold
         if cfg.hold_map:
-            hold_next = hold_at(recorded.memory, holds, pose_after, cfg.hold_map, hs.hold, jnp.asarray(limit, dtype))
+            hold_next = hold_at(recorded.memory, holds, pose_after, cfg.hold_map, hs.hold, lim)
         moving = recorded._replace(holding=hs._replace(settle=jnp.ones((), bool), holds=holds, hold=hold_next))
         probing = hs.probe > 0
         start = ~probing & hs.settle & (~hs.ready | (dq.dist(pose_after, hs.since) > cfg.reprobe))
@@ -400,7 +399,7 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
         drift = jnp.where(last, measured, hs.drift)
         fixed = ~(probing | start) | last  # a correction now: an ordinary look, or the probe's last
         fix = jnp.where(fixed, -lstsq(drift, jnp.where(last, hs.base, y)), 0)
-        hold_ = jnp.clip(hs.hold + fix, -jnp.asarray(limit, dtype), jnp.asarray(limit, dtype))
+        hold_ = jnp.clip(hs.hold + fix, -lim, lim)
         looked_ = state._replace(holding=hs._replace(
             hold=hold_, settle=last,  # after the probe's correction, one more braked look
             probe=jnp.where(start, 1, jnp.where(last, 0, hs.probe + probing)),
