@@ -36,4 +36,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 if __name__ == "__main__":
     host_devices.apply(sys.argv)
-    cli.guarded(main)
+    cli.run(main)

@@ -114,4 +114,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    cli.guarded(main)
+    cli.run(main)

@@ -48,4 +48,4 @@ def main() -> None:
 
 if __name__ == "__main__":
     host_devices.apply(sys.argv)
-    cli.guarded(main)
+    cli.run(main)

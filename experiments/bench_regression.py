@@ -452,4 +452,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    cli.guarded(main)
+    cli.run(main)

@@ -329,4 +329,4 @@ def main():
 
 
 if __name__ == "__main__":
-    cli.guarded(main)
+    cli.run(main)

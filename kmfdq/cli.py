@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Callable
@@ -47,6 +49,22 @@ def guarded(main: Callable[[], object], argv0: str | None = None) -> None:
         prog = Path(argv0 or sys.argv[0]).name
         print(f"{prog}: error: {e}", file=sys.stderr)
         raise SystemExit(2) from None
+
+
+def run(main: Callable[[], object]) -> None:
+    """A CLI's ``__main__``: ``guarded(main)``, then the process ends without the interpreter's teardown.
+
+    Tearing down a process that has loaded JAX's compiled programs (destroying the XLA client, the
+    loaded executables and every module) takes most of a second here, longer than a short study's
+    stepping. Everything a study writes is closed by then, so after the ``atexit`` handlers (logging,
+    ``jax.distributed``) and a flush of stdout and stderr the process exits at once, with status 0.
+    Errors and ``SystemExit`` take the normal way out.
+    """
+    guarded(main)
+    atexit._run_exitfuncs()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 def out_file(path: str | None) -> Path | None:
