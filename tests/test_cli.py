@@ -97,6 +97,26 @@ def test_no_traceback_from_the_real_command(tmp_path):
     assert "warp" not in p.stdout + p.stderr
 
 
+MESH_MODEL = """<mujoco><asset><mesh name="tet" vertex="0 0 0 1 0 0 0 1 0 0 0 1"/></asset>
+<worldbody><geom type="plane" size="1 1 .1"/><body><freejoint/><geom type="mesh" mesh="tet"/></body></worldbody>
+</mujoco>"""
+
+
+def test_mjx_mesh_libraries_load_on_first_use():
+    """``kmfdq.sim`` imports MJX without trimesh and scipy.spatial, and a mesh still converts (they load then)."""
+    code = f"""import sys, importlib.util
+from kmfdq.sim import mujoco, mjx
+from mujoco.mjx._src import mesh
+lazy = [isinstance(m, importlib.util._LazyModule) for m in (sys.modules["trimesh"], sys.modules["scipy.spatial"])]
+model = mjx.put_model(mujoco.MjModel.from_xml_string({MESH_MODEL!r}))
+import trimesh, scipy.spatial
+print(lazy, mesh.trimesh is trimesh, mesh.spatial is scipy.spatial, trimesh.Trimesh.__module__,
+      model._impl.mesh_convex[0].vert.shape)"""
+    p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split() == ["[True,", "True]", "True", "True", "trimesh.base", "(4,", "3)"], p.stdout
+
+
 def test_progress_is_silent_off_a_terminal(capsys):
     bar = report.Progress()
     for steps, done in ((0, 0), (10, 1), (20, 2)):
