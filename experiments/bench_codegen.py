@@ -1,12 +1,13 @@
-"""XLA's CPU fusion emitters on and off: one MJX primitive per arm preset, in child processes.
+"""XLA CPU code-generation flags: one MJX primitive per arm preset, in child processes.
 
-    python experiments/bench_codegen.py [--presets paper3,planar2,ur5e,panda] [--rounds 2] [--out runs/bench_codegen.json]
+    python experiments/bench_codegen.py [--presets paper3,planar2,ur5e,panda] [--variants emitters,cheap-llvm]
+        [--rounds 2] [--out runs/bench_codegen.json]
 
-XLA reads its flags once, when JAX starts, so each setting runs in its own child process
-(``--xla_cpu_use_fusion_emitters=true`` / ``=false`` in XLA_FLAGS; ``import kmfdq`` defaults to false,
-``kmfdq/host_devices.py``). A child times ``primitives.execute`` (one primitive, wave and brake, one
-arm, jitted) after compiling it: best of 3 calls. The rounds alternate the two settings so that load
-from other processes hits both alike; the best per setting is kept, and the ratio is on / off.
+XLA reads its flags once, when JAX starts, so each variant runs in its own child process with its
+XLA_FLAGS (``VARIANTS`` below; ``kmfdq`` is what ``import kmfdq`` sets, ``kmfdq/host_devices.py``).
+A child times ``primitives.execute`` (one primitive, wave and brake, one arm, jitted): its compile,
+then the best of 3 calls. The rounds alternate the variants so that load from other processes hits
+them alike; the best per variant is kept, and each ratio is the variant's over ``kmfdq``'s.
 """
 
 from __future__ import annotations
@@ -21,6 +22,13 @@ from pathlib import Path
 from kmfdq import cli
 
 ROOT = Path(__file__).resolve().parents[1]
+OFF = "--xla_cpu_use_fusion_emitters=false"
+VARIANTS = {
+    "kmfdq": OFF,  # the default (kmfdq/host_devices.py)
+    "emitters": "--xla_cpu_use_fusion_emitters=true",  # XLA's own default
+    "cheap-llvm": f"{OFF} --xla_llvm_disable_expensive_passes=true",
+    "O1": f"{OFF} --xla_backend_optimization_level=1",
+}
 CHILD = """
 import json, sys, time
 import jax, jax.numpy as jnp, numpy as np
@@ -33,18 +41,17 @@ for name in sys.argv[1].split(","):
     ex = jax.jit(lambda q, t, m=m, a=a: P.execute(m, arm.reset(m, q), t, P.Primitive(), a.timestep).qpos)
     q = jnp.asarray(np.random.default_rng(0).uniform(-1, 1, a.n), dt)
     tau = jnp.asarray(0.3 * np.asarray(a.torque_limit), dt)
-    t = time.perf_counter(); jax.block_until_ready(ex(q, tau)); compile_s = time.perf_counter() - t
+    t = time.perf_counter(); qpos = jax.block_until_ready(ex(q, tau)); compile_s = time.perf_counter() - t
     best = float("inf")
     for _ in range(3):
         t = time.perf_counter(); jax.block_until_ready(ex(q, tau)); best = min(best, time.perf_counter() - t)
-    out[name] = {"compile_s": compile_s, "primitive_ms": 1e3 * best}
+    out[name] = {"compile_s": compile_s, "primitive_ms": 1e3 * best, "qpos": np.asarray(qpos).tolist()}
 print(json.dumps(out))
 """
 
 
-def child(presets: str, emitters: bool) -> dict:
-    env = {**os.environ, "XLA_FLAGS": f"--xla_cpu_use_fusion_emitters={'true' if emitters else 'false'}",
-           "PYTHONPATH": str(ROOT)}
+def child(presets: str, flags: str) -> dict:
+    env = {**os.environ, "XLA_FLAGS": flags, "PYTHONPATH": str(ROOT)}
     p = subprocess.run([sys.executable, "-c", CHILD, presets], env=env, cwd=ROOT, capture_output=True, text=True,
                        check=True)
     return json.loads(p.stdout.strip().splitlines()[-1])
@@ -53,26 +60,36 @@ def child(presets: str, emitters: bool) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--presets", default="paper3,planar2,ur5e,panda")
+    ap.add_argument("--variants", default="emitters,cheap-llvm,O1", help=f"compared with kmfdq: {', '.join(VARIANTS)}")
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--out", default=None, help="JSON file for the results")
     args = ap.parse_args()
     args.out = cli.out_file(args.out)
-    best = {True: {}, False: {}}
+    names = ["kmfdq"] + [v for v in args.variants.split(",") if v != "kmfdq"]
+    unknown = [v for v in names if v not in VARIANTS]
+    if unknown:
+        ap.error(f"--variants: unknown {', '.join(unknown)}; expected some of {', '.join(VARIANTS)}")
+    best: dict[str, dict] = {v: {} for v in names}
     for r in range(args.rounds):
-        for emitters in (True, False):
-            for name, v in child(args.presets, emitters).items():
-                b = best[emitters].setdefault(name, dict(v))
-                b["primitive_ms"] = min(b["primitive_ms"], v["primitive_ms"])
-                b["compile_s"] = min(b["compile_s"], v["compile_s"])
-            print(f"round {r + 1}, emitters {'on' if emitters else 'off'}: done", flush=True)
+        for v in names:
+            for preset, res in child(args.presets, VARIANTS[v]).items():
+                b = best[v].setdefault(preset, dict(res))
+                b["primitive_ms"] = min(b["primitive_ms"], res["primitive_ms"])
+                b["compile_s"] = min(b["compile_s"], res["compile_s"])
+            print(f"round {r + 1}, {v}: done", flush=True)
     rows = {}
-    print(f"{'preset':8s} {'on: primitive / compile':>24s} {'off: primitive / compile':>25s} {'on/off':>7s}")
-    for name in args.presets.split(","):
-        on, off = best[True][name], best[False][name]
-        rows[name] = {"on": on, "off": off, "ratio_on_over_off": on["primitive_ms"] / off["primitive_ms"]}
-        print(f"{name:8s} {on['primitive_ms']:12.1f} ms / {on['compile_s']:5.1f} s {off['primitive_ms']:12.1f} ms / "
-              f"{off['compile_s']:5.1f} s {rows[name]['ratio_on_over_off']:6.1f}×")
-    cli.write_json(args.out, {"rounds": args.rounds, "rows": rows})
+    print(f"{'preset':8s} {'variant':10s} {'primitive':>10s} {'compile':>8s} {'× kmfdq':>8s} {'compile ×':>9s}  same qpos")
+    for preset in args.presets.split(","):
+        base = best["kmfdq"][preset]
+        rows[preset] = {}
+        for v in names:
+            b = best[v][preset]
+            row = {**b, "ratio": b["primitive_ms"] / base["primitive_ms"], "compile_ratio": b["compile_s"] / base["compile_s"],
+                   "same_qpos_as_kmfdq": b["qpos"] == base["qpos"]}
+            rows[preset][v] = row
+            print(f"{preset:8s} {v:10s} {b['primitive_ms']:8.1f} ms {b['compile_s']:6.1f} s {row['ratio']:7.2f}× "
+                  f"{row['compile_ratio']:8.2f}×  {row['same_qpos_as_kmfdq']}")
+    cli.write_json(args.out, {"rounds": args.rounds, "flags": {v: VARIANTS[v] for v in names}, "rows": rows})
 
 
 if __name__ == "__main__":
