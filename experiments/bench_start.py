@@ -8,8 +8,8 @@ For each study (the 2-trial, 5-primitive one and the default 100-trial one) it r
 ``--warm`` times on that cache (warm), and reports each wall time with its parts: the process's age
 when the study began (imports), the study's tracing, lowering and XLA (compiles or cache loads, from
 ``provenance``), its stepping, and the rest (metrics, figures, the run directory). With
-``--baseline-tree`` the same commands run on that checkout's code too, in the same run, and the warm
-ratios are this tree's over the baseline's.
+``--baseline-tree`` the same commands run on that checkout's code too, in the same run, taking turns
+with this tree's run by run, and the warm ratios are this tree's over the baseline's.
 """
 
 from __future__ import annotations
@@ -46,16 +46,21 @@ def once(tree: Path, cfg: Path, out: Path, cache: Path) -> dict:
                 success_rate=m["success_rate"], steps_median=m["steps_median"])
 
 
-def measure(tree: Path, warm: int, tmp: Path) -> dict:
-    res = {}
+def measure(trees: dict[str, Path], warm: int, tmp: Path) -> dict:
+    """{tree label: {study: cold run, warm runs, warm median}}. The trees take turns run by run (cold, then
+    each warm run), so that load from other processes on the machine hits them alike."""
+    res = {label: {} for label in trees}
     for name, data in STUDIES.items():
-        cfg = tree / "configs" / "robustness.yaml"
-        if data is not None:
-            cfg = tmp / f"{name}.yaml"
-            cfg.write_text(json.dumps(data))
-        cache = tmp / f"cache-{name}"
-        runs = [once(tree, cfg, tmp / f"{name}-{i}", cache) for i in range(warm + 1)]
-        res[name] = dict(cold=runs[0], warm=runs[1:], warm_median_s=statistics.median(r["wall_s"] for r in runs[1:]))
+        runs = {label: [] for label in trees}
+        for i in range(warm + 1):
+            for label, tree in trees.items():
+                cfg = tree / "configs" / "robustness.yaml"
+                if data is not None:
+                    cfg = tmp / label / f"{name}.yaml"
+                    cfg.write_text(json.dumps(data))
+                runs[label].append(once(tree, cfg, tmp / label / f"{name}-{i}", tmp / label / f"cache-{name}"))
+        for label, r in runs.items():
+            res[label][name] = dict(cold=r[0], warm=r[1:], warm_median_s=statistics.median(x["wall_s"] for x in r[1:]))
     return res
 
 
@@ -66,12 +71,11 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     out_path = cli.out_file(args.out)  # a bad --out stops before any work
-    out = {}
     with tempfile.TemporaryDirectory() as tmp:
         trees = {"this": ROOT} | ({"baseline": Path(args.baseline_tree).resolve()} if args.baseline_tree else {})
-        for label, tree in trees.items():
+        for label in trees:
             (Path(tmp) / label).mkdir()
-            out[label] = measure(tree, args.warm, Path(tmp) / label)
+        out = measure(trees, args.warm, Path(tmp))
     if "baseline" in out:
         out["warm_ratio"] = {k: out["this"][k]["warm_median_s"] / out["baseline"][k]["warm_median_s"] for k in STUDIES}
     print(json.dumps(out, indent=2))
@@ -80,4 +84,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    cli.run(main)
