@@ -2,6 +2,7 @@
 
     python experiments/bench_start.py --out runs/bench_start.json
     python experiments/bench_start.py --baseline-tree /tmp/old --out ...   # the same against another checkout
+    python experiments/bench_start.py --pycache ...   # with Python's bytecode cache (off on a host with PYTHONDONTWRITEBYTECODE)
 
 For each study (the 2-trial, 5-primitive one and the default 100-trial one) it runs
 ``experiments/robustness.py`` as a whole process: once on a fresh compilation cache (cold), then
@@ -32,8 +33,11 @@ from kmfdq import cli  # noqa: E402  (no JAX work in this process)
 STUDIES = {"tiny": {"trials": {"n": 2, "budget": 5}}, "default": None}
 
 
-def once(tree: Path, cfg: Path, out: Path, cache: Path) -> dict:
+def once(tree: Path, cfg: Path, out: Path, cache: Path, pycache: Path | None = None) -> dict:
     env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(cache), "PYTHONPATH": str(tree)}
+    if pycache is not None:  # Python's bytecode cache, written as Python does by default
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+        env["PYTHONPYCACHEPREFIX"] = str(pycache)
     t = time.perf_counter()
     subprocess.run([sys.executable, str(tree / "experiments" / "robustness.py"), "--config", str(cfg), "--out", str(out)],
                    check=True, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tree)
@@ -46,7 +50,7 @@ def once(tree: Path, cfg: Path, out: Path, cache: Path) -> dict:
                 success_rate=m["success_rate"], steps_median=m["steps_median"])
 
 
-def measure(trees: dict[str, Path], warm: int, tmp: Path) -> dict:
+def measure(trees: dict[str, Path], warm: int, tmp: Path, pycache: bool = False) -> dict:
     """{tree label: {study: cold run, warm runs, warm median}}. The trees take turns run by run (cold, then
     each warm run), so that load from other processes on the machine hits them alike."""
     res = {label: {} for label in trees}
@@ -58,7 +62,8 @@ def measure(trees: dict[str, Path], warm: int, tmp: Path) -> dict:
                 if data is not None:
                     cfg = tmp / label / f"{name}.yaml"
                     cfg.write_text(json.dumps(data))
-                runs[label].append(once(tree, cfg, tmp / label / f"{name}-{i}", tmp / label / f"cache-{name}"))
+                runs[label].append(once(tree, cfg, tmp / label / f"{name}-{i}", tmp / label / f"cache-{name}",
+                                        tmp / label / f"pycache-{name}" if pycache else None))
         for label, r in runs.items():
             res[label][name] = dict(cold=r[0], warm=r[1:], warm_median_s=statistics.median(x["wall_s"] for x in r[1:]))
     return res
@@ -68,6 +73,9 @@ def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--warm", type=int, default=3, help="warm runs per study")
     ap.add_argument("--baseline-tree", default=None, help="another checkout to measure beside this one")
+    ap.add_argument("--pycache", action="store_true",
+                    help="let the runs write Python's bytecode cache (a fresh one per study, so the cold run compiles "
+                         "it), even where PYTHONDONTWRITEBYTECODE forbids it")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     out_path = cli.out_file(args.out)  # a bad --out stops before any work
@@ -75,7 +83,7 @@ def main(argv: list[str] | None = None) -> dict:
         trees = {"this": ROOT} | ({"baseline": Path(args.baseline_tree).resolve()} if args.baseline_tree else {})
         for label in trees:
             (Path(tmp) / label).mkdir()
-        out = measure(trees, args.warm, Path(tmp))
+        out = measure(trees, args.warm, Path(tmp), args.pycache)
     if "baseline" in out:
         out["warm_ratio"] = {k: out["this"][k]["warm_median_s"] / out["baseline"][k]["warm_median_s"] for k in STUDIES}
     print(json.dumps(out, indent=2))
