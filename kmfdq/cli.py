@@ -58,9 +58,12 @@ def run(main: Callable[[], object]) -> None:
     loaded executables and every module) takes most of a second here, longer than a short study's
     stepping. Everything a study writes is closed by then, so after the ``atexit`` handlers (logging,
     ``jax.distributed``) and a flush of stdout and stderr the process exits at once, with status 0.
-    Errors and ``SystemExit`` take the normal way out.
+    Errors and ``SystemExit`` take the normal way out, and so does a process under a profiler or a
+    tracer (``python -m cProfile``, a debugger), which writes its results after the script returns.
     """
     guarded(main)
+    if sys.getprofile() is not None or sys.gettrace() is not None:
+        return
     atexit._run_exitfuncs()
     sys.stdout.flush()
     sys.stderr.flush()

@@ -1,6 +1,7 @@
 """The CLIs' answer to a user's mistake: one line on stderr naming the problem, exit status 2, no traceback."""
 
 import errno
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -95,6 +96,23 @@ def test_no_traceback_from_the_real_command(tmp_path):
     assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
     assert p.stderr.strip() == f"robustness.py: error: config file {tmp_path / 'nope.yaml'}: no such file"
     assert "warp" not in p.stdout + p.stderr
+
+
+def test_a_cli_exits_at_once_and_still_under_a_profiler(tmp_path):
+    """``cli.run``: atexit handlers run and output is flushed before the quick exit; under cProfile the
+    normal exit, so that the profile is written."""
+    script = tmp_path / "cli_main.py"
+    script.write_text("import atexit, sys\nfrom kmfdq import cli\n"
+                      "atexit.register(lambda: print('atexit ran', flush=True))\n"
+                      "cli.run(lambda: print('main ran', end='; '))\n")
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    plain = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=env)
+    assert (plain.returncode, plain.stdout) == (0, "main ran; atexit ran\n"), plain.stderr
+    prof = tmp_path / "out.prof"
+    profiled = subprocess.run([sys.executable, "-m", "cProfile", "-o", str(prof), str(script)], capture_output=True,
+                              text=True, env=env)
+    assert profiled.returncode == 0 and "main ran" in profiled.stdout, profiled.stderr
+    assert prof.stat().st_size > 0
 
 
 MESH_MODEL = """<mujoco><asset><mesh name="tet" vertex="0 0 0 1 0 0 0 1 0 0 0 1"/></asset>
