@@ -28,13 +28,11 @@ _NOISE = ("Failed to import warp:", "Failed to import mujoco_warp:")
 _DEFERRED = {"trimesh": "trimesh", "spatial": "scipy.spatial"}  # mjx._src.mesh's name → module
 
 
-def _lazy(name: str) -> types.ModuleType | None:
-    """``name`` as a module that is imported on its first attribute access (None when not installed)."""
+def _lazy(name: str) -> types.ModuleType:
+    """``name`` (an installed module) as a module that is imported on its first attribute access."""
     if name in sys.modules:
         return sys.modules[name]
     spec = importlib.util.find_spec(name)
-    if spec is None:
-        return None
     spec.loader = importlib.util.LazyLoader(spec.loader)
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module
@@ -45,8 +43,9 @@ def _lazy(name: str) -> types.ModuleType | None:
 @contextlib.contextmanager
 def _deferred_mesh_imports():
     """While MJX imports, trimesh and ``scipy.spatial`` are placeholders; then lazy modules in its mesh module."""
-    if "mujoco.mjx" in sys.modules or any(m in sys.modules for m in _DEFERRED.values()):
-        yield
+    if ("mujoco.mjx" in sys.modules or any(m in sys.modules for m in _DEFERRED.values())
+            or any(importlib.util.find_spec(m) is None for m in _DEFERRED.values())):
+        yield  # already imported, or not installed: MJX imports them as it always did (or fails as it did)
         return
     placeholders = {name: types.ModuleType(module) for name, module in _DEFERRED.items()}
     placeholders["trimesh"].Trimesh = type("Trimesh", (), {})  # named in a signature while mesh.py runs
