@@ -28,14 +28,11 @@ _NOISE = ("Failed to import warp:", "Failed to import mujoco_warp:")
 _DEFERRED = {"trimesh": "trimesh", "spatial": "scipy.spatial"}  # mjx._src.mesh's name → module
 
 
-def _lazy(name: str) -> types.ModuleType:
-    """``name`` (an installed module) as a module that is imported on its first attribute access."""
-    if name in sys.modules:
-        return sys.modules[name]
-    spec = importlib.util.find_spec(name)
+def _lazy(spec) -> types.ModuleType:
+    """The module of ``spec`` (a ``find_spec`` result), imported on its first attribute access."""
     spec.loader = importlib.util.LazyLoader(spec.loader)
     module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
+    sys.modules[spec.name] = module
     spec.loader.exec_module(module)
     return module
 
@@ -43,9 +40,12 @@ def _lazy(name: str) -> types.ModuleType:
 @contextlib.contextmanager
 def _deferred_mesh_imports():
     """While MJX imports, trimesh and ``scipy.spatial`` are placeholders; then lazy modules in its mesh module."""
-    if ("mujoco.mjx" in sys.modules or any(m in sys.modules for m in _DEFERRED.values())
-            or any(importlib.util.find_spec(m) is None for m in _DEFERRED.values())):
-        yield  # already imported, or not installed: MJX imports them as it always did (or fails as it did)
+    if "mujoco.mjx" in sys.modules or any(m in sys.modules for m in _DEFERRED.values()):
+        yield  # already imported: MJX finds them as it always did
+        return
+    specs = {name: importlib.util.find_spec(module) for name, module in _DEFERRED.items()}
+    if None in specs.values():
+        yield  # not installed: MJX imports them as it always did (and fails as it did)
         return
     placeholders = {name: types.ModuleType(module) for name, module in _DEFERRED.items()}
     placeholders["trimesh"].Trimesh = type("Trimesh", (), {})  # named in a signature while mesh.py runs
@@ -57,9 +57,10 @@ def _deferred_mesh_imports():
             if sys.modules.get(p.__name__) is p:
                 del sys.modules[p.__name__]
     mesh = sys.modules.get("mujoco.mjx._src.mesh")
-    for name, p in placeholders.items():
-        if mesh is not None and getattr(mesh, name, None) is p:
-            setattr(mesh, name, _lazy(p.__name__))
+    if mesh is not None:
+        for name, p in placeholders.items():
+            if getattr(mesh, name, None) is p:
+                setattr(mesh, name, _lazy(specs[name]))
 
 
 _printed = io.StringIO()
