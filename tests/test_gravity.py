@@ -76,6 +76,12 @@ def test_the_gravity_torque_holds_the_arm_and_no_torque_lets_it_sag(model, execu
     assert np.max(still) < 1e-4 and np.min(slid) > 1e-2  # a 1 s rest: held at G, creeping without it
 
 
+def moved(pose, y):
+    """The pose whose displacement from ``pose`` (``dq.rel``, in tangent coordinates: rotation in the body
+    frame, translation in the world's) is y (6,)."""
+    return dq.from_rt(quat.mul(dq.rotation(pose), dq.rotation(from_tangent(y))), dq.translation(pose) + 2 * y[3:])
+
+
 def test_the_probe_measures_the_drift_matrix_and_finds_the_hold_in_a_linear_world():
     """The controller alone, in a world where a braked look drifts by D·(hold − G): after the first
     look and the n probe looks its hold is G (any D of full rank), and the next look sees no drift."""
@@ -91,8 +97,7 @@ def test_the_probe_measures_the_drift_matrix_and_finds_the_hold_in_a_linear_worl
     state = ctrl.init(jax.random.key(0), pose)
 
     def world(pose, act):
-        y = d_true @ (act.hold - g)  # tangent(rel(pose, after)): rotation in the body frame, translation in the world's
-        return dq.from_rt(quat.mul(dq.rotation(pose), dq.rotation(from_tangent(y))), dq.translation(pose) + 2 * y[3:])
+        return moved(pose, d_true @ (act.hold - g))
 
     for _ in range(n + 1):
         tau, state, decision = ctrl.decide(state, pose, target)
@@ -107,11 +112,6 @@ def test_the_probe_measures_the_drift_matrix_and_finds_the_hold_in_a_linear_worl
     act = ctrl.actuation(state)
     assert bool(act.braked)
     assert float(jnp.max(jnp.abs(tangent(dq.rel(pose, world(pose, act)))))) < 1e-4
-
-
-def moved(pose, y):
-    """The pose whose displacement from ``pose`` (``dq.rel``, in tangent coordinates) is y (6,)."""
-    return dq.from_rt(quat.mul(dq.rotation(pose), dq.rotation(from_tangent(y))), dq.translation(pose) + 2 * y[3:])
 
 
 def test_the_hold_map_predicts_a_hold_that_is_affine_in_the_pose_and_waits_for_enough_moves():
