@@ -56,13 +56,14 @@ def measure(trees: dict[str, Path], warm: int, tmp: Path, pycache: bool = False)
     res = {label: {} for label in trees}
     for name, data in STUDIES.items():
         runs = {label: [] for label in trees}
+        cfgs = {label: tree / "configs" / "robustness.yaml" for label, tree in trees.items()}
+        if data is not None:
+            for label in trees:
+                cfgs[label] = tmp / label / f"{name}.yaml"
+                cfgs[label].write_text(json.dumps(data))
         for i in range(warm + 1):
             for label, tree in trees.items():
-                cfg = tree / "configs" / "robustness.yaml"
-                if data is not None:
-                    cfg = tmp / label / f"{name}.yaml"
-                    cfg.write_text(json.dumps(data))
-                runs[label].append(once(tree, cfg, tmp / label / f"{name}-{i}", tmp / label / f"cache-{name}",
+                runs[label].append(once(tree, cfgs[label], tmp / label / f"{name}-{i}", tmp / label / f"cache-{name}",
                                         tmp / label / f"pycache-{name}" if pycache else None))
         for label, r in runs.items():
             res[label][name] = dict(cold=r[0], warm=r[1:], warm_median_s=statistics.median(x["wall_s"] for x in r[1:]))
