@@ -38,7 +38,7 @@ def main(argv: list[str] | None = None) -> dict:
     if any(v is not None for v in group) and None in group:
         ap.error("--coordinator, --num-processes and --process-id go together")
 
-    from kmfdq import compile_cache, config, grid, hosts, report, rundir, study, sweep
+    from kmfdq import compile_cache, config, grid, hosts, rundir, warm
     from kmfdq.errors import check
 
     data = config.read(args.config)
@@ -48,6 +48,8 @@ def main(argv: list[str] | None = None) -> dict:
             raise config.ConfigError(grid.NO_RESUME)
         check(args.coordinator is None, "--coordinator", "one study (a grid runs its cells in one process)")
         compile_cache.enable()
+        from kmfdq import study
+
         out = Path(args.out or rundir.default("grid"))
         runs = study.grid(data, args.set, args.controller, out=out, overwrite=args.overwrite)
         print((out / "grid.md").read_text(), end="")  # the table study.grid wrote
@@ -59,6 +61,9 @@ def main(argv: list[str] | None = None) -> dict:
               f"an index in [0, {args.num_processes}) of ≥ 1 processes")
         hosts.initialize(args.coordinator, args.num_processes, args.process_id)
     compile_cache.enable()
+    warm.prefetch(cfg, args.controller)  # the compiled programs load while the simulator is imported
+    from kmfdq import report, study, sweep
+
     out = args.out or rundir.default("robustness")
     try:
         r = study.run(cfg, args.controller, out=out, overwrite=args.overwrite, resume=args.resume)

@@ -4,6 +4,8 @@ Every metrics.json carries ``provenance`` (``collect``), so a figure in a table 
 code, libraries and machine that measured it. ``timing`` splits a study's wall time into JAX's
 compilation work (tracing, lowering to StableHLO, and XLA compiling or loading from the persistent
 cache, as JAX's own monitoring events report them) and the rest (stepping, host packing, writing).
+Compilation on another thread (``kmfdq.stored.prefetch``) overlaps the study's own work and is
+reported apart, as ``background_s``; the study's wait for it counts as XLA time.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import importlib.metadata
 import os
 import platform
 import subprocess
+import threading
 import time
 from pathlib import Path
 
@@ -27,6 +30,7 @@ _COMPILE_EVENTS = {
     "/jax/core/compile/jaxpr_trace_duration": "trace_s",
     "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
     "/jax/core/compile/backend_compile_duration": "xla_s",  # an XLA compile or a persistent-cache load
+    "/kmfdq/stored/prefetch_wait_duration": "xla_s",  # waiting for a program loading in the background
 }
 
 
@@ -71,12 +75,14 @@ def process_age_s() -> float | None:
 
 @contextlib.contextmanager
 def timing():
-    """Yields a dict that, on exit, holds wall_s, compile_s (trace_s + lower_s + xla_s), run_s, compiles, cache_hits."""
-    out = {"trace_s": 0.0, "lower_s": 0.0, "xla_s": 0.0, "compiles": 0, "cache_hits": 0}
+    """Yields a dict that, on exit, holds wall_s, compile_s (trace_s + lower_s + xla_s), run_s, compiles,
+    cache_hits, and background_s: compilation on other threads, overlapping the wall time (not in compile_s)."""
+    out = {"trace_s": 0.0, "lower_s": 0.0, "xla_s": 0.0, "background_s": 0.0, "compiles": 0, "cache_hits": 0}
+    me = threading.get_ident()
 
     def on_duration(event: str, secs: float, **_) -> None:
         if event in _COMPILE_EVENTS:
-            out[_COMPILE_EVENTS[event]] += secs
+            out[_COMPILE_EVENTS[event] if threading.get_ident() == me else "background_s"] += secs
             out["compiles"] += event.endswith("backend_compile_duration")
 
     def on_event(event: str, **_) -> None:
@@ -109,5 +115,5 @@ def collect(config_yaml: str, timed: dict, started_after_s: float | None) -> dic
         "config_sha256": config_hash(config_yaml),
         "time": {"process_age_at_start_s": started_after_s,
                  **{k: timed[k] for k in ("wall_s", "compile_s", "trace_s", "lower_s", "xla_s", "run_s",
-                                           "compiles", "cache_hits")}},
+                                           "background_s", "compiles", "cache_hits")}},
     }

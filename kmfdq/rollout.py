@@ -18,7 +18,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from kmfdq import arm, camera, config, dq, events as events_, primitives, stored
+from kmfdq import arm, camera, config, dq, events as events_, primitives, stored, warm
 from kmfdq.config import Event, ObservationConfig, Primitive
 from kmfdq.controller import Controller, Family
 from kmfdq.results import REST_S
@@ -330,7 +330,7 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller | Family, chunk: i
                     take=jax.jit(take), put=jax.jit(put, donate_argnums=0), summary=jax.jit(jax.vmap(summary)),
                     retarget=jax.jit(jax.vmap(retarget)), rest=jax.jit(rest))
     if family.ident is not None:  # a named controller: its programs can be kept on disk (kmfdq.stored)
-        key = repr((desc, prim, family.ident, chunk, devices, events, obs))
+        key = warm.store_key(desc, prim, family.ident, chunk, devices, events, obs)
         donate = dict(run_chunk=lambda a: _mask(a, 2), put=lambda a: _mask(a, 0))
         programs = {k: stored.stored(f, k, key, donate.get(k)) for k, f in programs.items()}
     programs["fk"] = functools.partial(in_batches, programs["fk"], FK_BATCH)

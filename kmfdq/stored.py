@@ -9,23 +9,37 @@ written. ``key`` must name everything the program depends on besides its inputs 
 key, the controller, ...); :func:`source_key` adds kmfdq's own source, the library versions and the
 JAX settings, so an edit or an upgrade never runs a stale program. Typed PRNG keys cross the boundary
 as their raw key data.
+
+Loading a stored program still costs XLA's load of its executable from the persistent cache (a second
+and more for a study's chunk program on a 2-core CPU). ``prefetch()`` starts that load in a background
+thread, from an index of the program each name and key ran last, so that it overlaps the host's own
+work (drawing trials, FK, the start) instead of following it.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import hashlib
 import os
 import pickle
 import re
+import threading
+import time
 from pathlib import Path
 from typing import Callable
 
 import jax
+import jax.monitoring
 import jax.numpy as jnp
+import numpy as np
 
-__all__ = ["stored", "directory", "source_key"]
+__all__ = ["stored", "prefetch", "directory", "source_key"]
 
 _SOURCE: str | None = None
+_AHEAD: dict[Path, concurrent.futures.Future] = {}  # program file → its load started by prefetch()
+_LOADED: set[Path] = set()  # program files this process loaded or wrote (not prefetched again)
+_LOCK = threading.Lock()
+_POOL: concurrent.futures.ThreadPoolExecutor | None = None
 
 
 def directory() -> Path | None:
@@ -95,16 +109,97 @@ def stored(fn: Callable, name: str, key: str, donate: Callable[[tuple], list[boo
     return call
 
 
+def _index(store: Path, name: str, key: str) -> Path:
+    """The file naming the program ``name`` under ``key`` ran last (its inputs' shapes are not known before the call)."""
+    return store / f"{name}-{hashlib.sha256(f'{key}|{source_key()}'.encode()).hexdigest()[:24]}.last"
+
+
+def _specs(leaves) -> list[tuple]:
+    """Per flat input (raw key data for keys): shape, dtype and where it lives (devices and partition spec)."""
+    out = []
+    for x in leaves:
+        raw = jax.random.key_data(x) if _is_key(x) else x
+        sh = getattr(x, "sharding", None)
+        mesh = getattr(sh, "mesh", None)
+        place = None
+        if mesh is not None and hasattr(mesh, "devices"):
+            place = ("mesh", [d.id for d in mesh.devices.flat], mesh.devices.shape, mesh.axis_names, sh.spec)
+        out.append((tuple(raw.shape), str(raw.dtype), place))
+    return out
+
+
+def prefetch(name: str, key: str) -> None:
+    """Starts loading, in a background thread, the program ``name`` under ``key`` ran last in any process
+    (the index ``_index``), compiled for the inputs it had then. A later call with those inputs takes it
+    (waiting if the load is under way, doing it itself if the load has not begun); other inputs, a missing
+    or unreadable index, or a store that is off: nothing happens."""
+    global _POOL
+    store = directory()
+    if store is None:
+        return
+    try:
+        info = pickle.loads(_index(store, name, key).read_bytes())
+        path = store / info["file"]
+    except Exception:
+        return
+    with _LOCK:
+        if path in _AHEAD or path in _LOADED or not path.is_file():
+            return
+        if _POOL is None:
+            _POOL = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="kmfdq-prefetch")
+        _AHEAD[path] = _POOL.submit(_compile_ahead, path, info)
+
+
+def _compile_ahead(path: Path, info: dict):
+    blob = pickle.loads(path.read_bytes())
+    exported = jax.export.deserialize(blob["hlo"])
+    devices = {d.id: d for d in jax.devices()}
+    specs = []
+    for shape, dtype, place in info["specs"]:
+        sharding = None
+        if place is not None:
+            _, ids, mesh_shape, axes, spec = place
+            mesh = jax.sharding.Mesh(np.array([devices[i] for i in ids]).reshape(mesh_shape), axes)
+            sharding = jax.sharding.NamedSharding(mesh, spec)
+        specs.append(jax.ShapeDtypeStruct(shape, dtype, sharding=sharding))
+    compiled = jax.jit(exported.call, donate_argnums=tuple(info["donated"])).lower(*specs).compile()
+    return compiled, blob["outputs"], info["specs"]
+
+
+def _taken(path: Path, leaves):
+    """The program prefetch() loaded for ``path``, if it was for these inputs; None: load it here."""
+    with _LOCK:
+        fut = _AHEAD.pop(path, None)
+        _LOADED.add(path)
+    if fut is None or fut.cancel():
+        return None
+    t = time.perf_counter()
+    try:
+        compiled, outputs, specs = fut.result()
+    except Exception:
+        return None
+    finally:
+        jax.monitoring.record_event_duration_secs("/kmfdq/stored/prefetch_wait_duration", time.perf_counter() - t)
+    # the output structure is unpickled here: in the background thread it would import MJX's types
+    # while this thread imports them, and wait for the GIL at every step
+    return (compiled, *pickle.loads(outputs)) if specs == _specs(leaves) else None
+
+
 def _load_or_export(fn, name, key, args, leaves, tree, store: Path, donate):
     impls_in = [jax.random.key_impl(x) if _is_key(x) else None for x in leaves]
     tree_text = re.sub(r" at 0x[0-9a-f]+", "", repr(tree))  # MJX's contact node prints object addresses
     ident = hashlib.sha256(f"{key}|{source_key()}|{tree_text}|{_signature(leaves)}".encode()).hexdigest()[:24]
     path = store / f"{name}-{ident}.bin"
+    donated = tuple(i for i, d in enumerate(donate(args) if donate else []) if d)
+    index = _index(store, name, key)
+    ahead = _taken(path, leaves)
+    if ahead is not None:
+        return ahead
     if path.is_file():
         try:
             blob = pickle.loads(path.read_bytes())
             exported = jax.export.deserialize(blob["hlo"])
-            out_tree, keys_out = blob["out_tree"], blob["keys_out"]
+            out_tree, keys_out = pickle.loads(blob["outputs"])
         except Exception:  # a file from an interrupted write or another version: export afresh
             path.unlink(missing_ok=True)
             return _load_or_export(fn, name, key, args, leaves, tree, store, donate)
@@ -125,7 +220,21 @@ def _load_or_export(fn, name, key, args, leaves, tree, store: Path, donate):
         out_tree, keys_out = box["out_tree"], box["keys_out"]
         store.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        tmp.write_bytes(pickle.dumps({"hlo": exported.serialize(), "out_tree": out_tree, "keys_out": keys_out}))
+        outputs = pickle.dumps((out_tree, keys_out))
+        tmp.write_bytes(pickle.dumps({"hlo": exported.serialize(), "outputs": outputs}))
         os.replace(tmp, path)
-    donated = tuple(i for i, d in enumerate(donate(args) if donate else []) if d)
+    _write_index(index, {"file": path.name, "specs": _specs(leaves), "donated": donated})
     return jax.jit(exported.call, donate_argnums=donated), out_tree, keys_out
+
+
+def _write_index(index: Path, info: dict) -> None:
+    """Records the program a name and key ran (unless the index says so already)."""
+    blob = pickle.dumps(info)
+    try:
+        if index.is_file() and index.read_bytes() == blob:
+            return
+        tmp = index.with_name(f".{index.name}.{os.getpid()}.tmp")
+        tmp.write_bytes(blob)
+        os.replace(tmp, index)
+    except OSError:  # an index is an optimisation: a store that cannot take it still serves programs
+        pass

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from kmfdq import checkpoint, config, dq, events, registry, results, rollout, trials
+from kmfdq import checkpoint, config, dq, events, registry, results, rollout, trials, warm
 from kmfdq.config import SweepConfig
 from kmfdq.controller import Controller, Family
 from kmfdq.rollout import TraceRow
@@ -79,6 +79,7 @@ def _run(cells: list[SweepConfig], controller, progress, first: int, saver: "Sav
     cfg = cells[0]  # the programs' settings (every cell's but the traced ones)
     if controller is None or isinstance(controller, str):
         name = controller or "kmfdq"
+        warm.prefetch(cfg, name)  # loaded in the background while the host draws the trials
         fam = registry.family(name, cfg)
         fixed = [registry.build(name, c) for c in cells]  # for the horizon: explore_max is a number
         values = [registry.knobs(fam, c) for c in cells]

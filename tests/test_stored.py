@@ -90,3 +90,57 @@ def test_an_entry_point_keeps_the_compilation_cache_its_process_already_uses(mon
         assert compile_cache.enable(tmp_path / "arg") == tmp_path / "arg"
     finally:
         jax.config.update("jax_compilation_cache_dir", before)
+
+
+def _prefetched(name: str, key: str):
+    """Starts ``prefetch`` as a fresh process would (nothing loaded yet) and waits for its load (the
+    futures it left for the store's programs)."""
+    stored._LOADED.clear()
+    before = set(stored._AHEAD)
+    stored.prefetch(name, key)
+    new = [f for p, f in stored._AHEAD.items() if p not in before]
+    for f in new:
+        f.result()
+    return new
+
+
+def test_a_prefetched_program_serves_the_next_call_with_the_inputs_it_ran_with_last(store):
+    """``prefetch`` loads, in the background, the program a name and key ran last (``<name>-*.last``):
+    the next call with those inputs takes it, traced by no one and read from no file, with the same
+    results and donation; a call with other inputs gets its own program."""
+    traces = []
+    pair = lambda: Pair(jax.random.key(1), jnp.arange(6.0).reshape(3, 2))
+    donate = lambda args: [True] * len(jax.tree.leaves(args[0])) + [False] * len(jax.tree.leaves(args[1:]))
+    want = stored.stored(step_counting(traces), "step", "k", donate)(pair(), 2.0)
+    assert len(list(store.glob("step-*.last"))) == 1
+    assert len(_prefetched("step", "k")) == 1
+    for path in store.glob("step-*.bin"):
+        path.unlink()  # served from the prefetched load, not from the file
+    again = stored.stored(step_counting(traces), "step", "k", donate)
+    got = again(pair(), 2.0)
+    assert len(traces) == 1 and not stored._AHEAD
+    assert jnp.issubdtype(got[0].key.dtype, jax.dtypes.prng_key)
+    np.testing.assert_array_equal(jax.random.key_data(got[0].key), jax.random.key_data(want[0].key))
+    np.testing.assert_array_equal(got[0].x, want[0].x)
+    np.testing.assert_array_equal(got[1]["sum"], want[1]["sum"])
+    np.testing.assert_array_equal(again(pair(), 2.0)[0].x, want[0].x)  # called again: the same program
+    assert again._cache_size() == 1
+    stored.prefetch("step", "k")  # loaded in this process: not loaded again
+    assert not stored._AHEAD
+    # the index now names the program of (4, 2) inputs: a prefetch loads that one, which (3, 2) inputs do not take
+    stored.stored(step_counting(traces), "step", "k", donate)(Pair(jax.random.key(1), jnp.ones((4, 2))), 2.0)
+    assert len(traces) == 2
+    assert len(_prefetched("step", "k")) == 1
+    fresh = stored.stored(step_counting(traces), "step", "k", donate)
+    np.testing.assert_array_equal(fresh(pair(), 2.0)[0].x, want[0].x)
+    assert len(traces) == 3  # its file was deleted above: exported afresh
+    stored._AHEAD.clear()
+
+
+def test_prefetch_without_an_index_or_a_store_does_nothing(store, monkeypatch):
+    assert _prefetched("never ran", "k") == []
+    (store / "step-x.last").write_bytes(b"not an index")
+    monkeypatch.setattr(stored, "_index", lambda *a: store / "step-x.last")
+    assert _prefetched("step", "k") == []
+    monkeypatch.setattr(stored, "directory", lambda: None)
+    assert _prefetched("step", "k") == []

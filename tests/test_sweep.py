@@ -192,6 +192,31 @@ def test_python_entry_point_writes_a_run_directory(tmp_path, small_run):
         np.testing.assert_array_equal(a["done_step"], r.arrays["done_step"])
 
 
+def test_a_study_in_a_fresh_process_takes_its_programs_from_the_background_prefetch(small_run):
+    """What a new process does (``kmfdq.warm``): the CLI starts loading the study's stored programs, as the
+    index names them, before the study needs them; the study takes them and its results are unchanged."""
+    from kmfdq import rollout, stored, warm
+
+    cfg_path, out, m = small_run
+    cfg = config.load(cfg_path)
+    if stored.directory() is None:
+        pytest.skip("no compilation cache: nothing is stored")
+    rollout.make_rollout.cache_clear()  # as in a fresh process: no program loaded yet
+    stored._LOADED.clear()
+    warm.prefetch(cfg)
+    ahead = {p.name.split("-")[0]: p for p in stored._AHEAD}
+    assert {"run_chunk", "take", "put", "start", "summary"} <= set(ahead)
+    warm.prefetch(cfg)  # again: nothing loads twice
+    assert {p.name.split("-")[0]: p for p in stored._AHEAD} == ahead
+    r = sweep.run(cfg)
+    assert not set(ahead.values()) & set(stored._AHEAD)  # all taken by the study
+    with np.load(out / "arrays.npz") as a:
+        for k in ("done_step", "final_dist", "dist_trace", "tau_trace"):
+            np.testing.assert_array_equal(r[k], a[k])
+    warm.prefetch(cfg)  # loaded in this process: not prefetched again
+    assert not set(ahead.values()) & set(stored._AHEAD)
+
+
 SHARDED = """
 import json, sys
 sys.path.insert(0, {root!r})
