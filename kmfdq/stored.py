@@ -19,6 +19,7 @@ work (drawing trials, FK, the start) instead of following it.
 from __future__ import annotations
 
 import concurrent.futures
+import functools
 import hashlib
 import os
 import pickle
@@ -38,7 +39,7 @@ __all__ = ["stored", "prefetch", "directory", "source_key"]
 _SOURCE: str | None = None
 _AHEAD: dict[Path, concurrent.futures.Future] = {}  # program file → its load started by prefetch()
 _LOADED: set[Path] = set()  # program files this process loaded or wrote (not prefetched again)
-_LOCK = threading.Lock()
+_LOCK = threading.RLock()
 _POOL: concurrent.futures.ThreadPoolExecutor | None = None
 
 
@@ -69,16 +70,41 @@ def source_key() -> str:
 
 
 def _signature(leaves) -> str:
-    """Shapes, dtypes and shardings of the flat inputs."""
-    parts = []
-    for x in leaves:
-        sharding = getattr(x, "sharding", None)
-        parts.append((tuple(x.shape), str(x.dtype), repr(getattr(sharding, "spec", None))))
+    """Shapes, dtypes and placements (``_place``) of the flat inputs."""
+    parts = [(tuple(x.shape), str(x.dtype), _place(getattr(x, "sharding", None))) for x in leaves]
     return hashlib.sha256(repr(parts).encode()).hexdigest()[:16]
+
+
+@functools.lru_cache(maxsize=256)
+def _place(sharding) -> tuple | None:
+    """Where a sharding puts an input, alike for equivalent shardings: on one device, the device (a
+    1-device mesh's ``P()`` and ``P("trials")`` are one placement: a stored program's outputs come back
+    as the one, a shard_map's as the other); on a mesh, its devices and the spec without trailing Nones."""
+    if sharding is None:
+        return None
+    devices = sorted(d.id for d in sharding.device_set)
+    mesh = getattr(sharding, "mesh", None)
+    if len(devices) == 1 or not hasattr(mesh, "devices"):
+        return ("devices", tuple(devices))
+    spec = tuple(sharding.spec)
+    while spec and spec[-1] is None:
+        spec = spec[:-1]
+    return ("mesh", tuple(d.id for d in mesh.devices.flat), mesh.devices.shape, tuple(mesh.axis_names), spec)
 
 
 def _is_key(x) -> bool:
     return jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
+def _key_impl(x):
+    """The PRNG implementation of a key array, or of a ShapeDtypeStruct of keys (from its dtype)."""
+    return jax.random.key_impl(x) if isinstance(x, jax.Array) else x.dtype._impl
+
+
+def _raw(x) -> jax.ShapeDtypeStruct:
+    """A flat input (an array or a ShapeDtypeStruct) as the program takes it: a key as its raw data."""
+    r = jax.eval_shape(jax.random.key_data, x) if _is_key(x) else x
+    return jax.ShapeDtypeStruct(r.shape, r.dtype, sharding=getattr(x, "sharding", None))
 
 
 def stored(fn: Callable, name: str, key: str, donate: Callable[[tuple], list[bool]] | None = None) -> Callable:
@@ -94,19 +120,62 @@ def stored(fn: Callable, name: str, key: str, donate: Callable[[tuple], list[boo
             return fn(*args)
         leaves, tree = jax.tree.flatten(args)
         leaves = [x if hasattr(x, "shape") else jnp.asarray(x) for x in leaves]  # a Python number: an array
-        # per call (the chunk loop's hot path): hashable avals and shardings, no hashing of reprs
-        sig = (tree, tuple((x.shape, x.dtype, getattr(x, "sharding", None)) for x in leaves))
+        # per call (the chunk loop's hot path): hashable avals and placements, no hashing of reprs
+        sig = (tree, tuple((x.shape, x.dtype, _place(getattr(x, "sharding", None))) for x in leaves))
         if sig not in programs:
             programs[sig] = _load_or_export(fn, name, key, args, leaves, tree, store, donate)
         run, out_tree, keys_out = programs[sig]
+        if isinstance(run, tuple):  # compiling in the background (``ahead``): wait for it
+            run = _wait(*run)
+            programs[sig] = run, out_tree, keys_out
         raw = [jax.random.key_data(x) if _is_key(x) else x for x in leaves]
         flat = run(*raw)
         flat = [jax.random.wrap_key_data(x, impl=impl) if impl else x for x, impl in zip(flat, keys_out)]
         return jax.tree.unflatten(out_tree, flat)
 
+    def ahead(*specs, background: bool = True) -> None:
+        """Gets the program for inputs shaped as ``specs`` (arrays, or ShapeDtypeStructs with shardings)
+        ready before its call: exported (or read from its file) here, and compiled by XLA in the background
+        thread, the caller going on (a call with such inputs waits for it), or here with ``background=False``."""
+        store = directory()
+        if store is None:
+            return
+        leaves, tree = jax.tree.flatten(specs)
+        sig = (tree, tuple((x.shape, x.dtype, _place(x.sharding)) for x in leaves))
+        if sig in programs:
+            return
+        run, out_tree, keys_out = _load_or_export(fn, name, key, specs, leaves, tree, store, donate)
+        if not isinstance(run, jax.stages.Compiled):  # (a prefetched load is compiled already)
+            jitted, raw = run, [_raw(x) for x in leaves]
+            compile_ = lambda: jitted.lower(*raw).compile()
+            run = (_pool().submit(compile_), jitted) if background else compile_()
+        programs[sig] = run, out_tree, keys_out
+
     # as jit's: how many programs (input structures, shapes and shardings) it holds
     call._cache_size = lambda: len(programs) if programs else fn._cache_size()
+    call.ahead, call.jitted = ahead, fn
     return call
+
+
+def _pool() -> concurrent.futures.ThreadPoolExecutor:
+    """The one background thread that loads and compiles programs ahead of their calls."""
+    global _POOL
+    with _LOCK:
+        if _POOL is None:
+            _POOL = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="kmfdq-prefetch")
+        return _POOL
+
+
+def _wait(fut: concurrent.futures.Future, fallback):
+    """The compiled program a background compile gives (its wait reported to ``provenance.timing``);
+    ``fallback`` (the jitted program, compiled at its call) if that compile failed."""
+    t = time.perf_counter()
+    try:
+        return fut.result()
+    except Exception:
+        return fallback
+    finally:
+        jax.monitoring.record_event_duration_secs("/kmfdq/stored/prefetch_wait_duration", time.perf_counter() - t)
 
 
 def _index(store: Path, name: str, key: str) -> Path:
@@ -118,7 +187,7 @@ def _specs(leaves) -> list[tuple]:
     """Per flat input (raw key data for keys): shape, dtype and where it lives (devices and partition spec)."""
     out = []
     for x in leaves:
-        raw = jax.random.key_data(x) if _is_key(x) else x
+        raw = _raw(x)
         sh = getattr(x, "sharding", None)
         mesh = getattr(sh, "mesh", None)
         place = None
@@ -128,26 +197,28 @@ def _specs(leaves) -> list[tuple]:
     return out
 
 
-def prefetch(name: str, key: str) -> None:
+def prefetch(name: str, key: str) -> bool:
     """Starts loading, in a background thread, the program ``name`` under ``key`` ran last in any process
     (the index ``_index``), compiled for the inputs it had then. A later call with those inputs takes it
     (waiting if the load is under way, doing it itself if the load has not begun); other inputs, a missing
-    or unreadable index, or a store that is off: nothing happens."""
-    global _POOL
+    or unreadable index, or a store that is off: nothing happens. True when the program is loading or
+    was loaded in this process."""
     store = directory()
     if store is None:
-        return
+        return False
     try:
         info = pickle.loads(_index(store, name, key).read_bytes())
         path = store / info["file"]
     except Exception:
-        return
+        return False
+    pool = _pool()
     with _LOCK:
-        if path in _AHEAD or path in _LOADED or not path.is_file():
-            return
-        if _POOL is None:
-            _POOL = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="kmfdq-prefetch")
-        _AHEAD[path] = _POOL.submit(_compile_ahead, path, info)
+        if path in _AHEAD or path in _LOADED:
+            return True
+        if not path.is_file():
+            return False
+        _AHEAD[path] = pool.submit(_compile_ahead, path, info)
+        return True
 
 
 def _compile_ahead(path: Path, info: dict):
@@ -163,36 +234,34 @@ def _compile_ahead(path: Path, info: dict):
             sharding = jax.sharding.NamedSharding(mesh, spec)
         specs.append(jax.ShapeDtypeStruct(shape, dtype, sharding=sharding))
     compiled = jax.jit(exported.call, donate_argnums=tuple(info["donated"])).lower(*specs).compile()
-    return compiled, blob["outputs"], info["specs"]
+    return compiled, blob["outputs"]
 
 
-def _taken(path: Path, leaves):
-    """The program prefetch() loaded for ``path``, if it was for these inputs; None: load it here."""
+def _taken(path: Path):
+    """The program prefetch() loaded for ``path`` (its name says the inputs' shapes and placements, so
+    the inputs it was compiled for are these, up to equivalent shardings); None: load it here."""
     with _LOCK:
         fut = _AHEAD.pop(path, None)
         _LOADED.add(path)
     if fut is None or fut.cancel():
         return None
-    t = time.perf_counter()
-    try:
-        compiled, outputs, specs = fut.result()
-    except Exception:
+    got = _wait(fut, None)
+    if got is None:
         return None
-    finally:
-        jax.monitoring.record_event_duration_secs("/kmfdq/stored/prefetch_wait_duration", time.perf_counter() - t)
+    compiled, outputs = got
     # the output structure is unpickled here: in the background thread it would import MJX's types
     # while this thread imports them, and wait for the GIL at every step
-    return (compiled, *pickle.loads(outputs)) if specs == _specs(leaves) else None
+    return compiled, *pickle.loads(outputs)
 
 
 def _load_or_export(fn, name, key, args, leaves, tree, store: Path, donate):
-    impls_in = [jax.random.key_impl(x) if _is_key(x) else None for x in leaves]
+    impls_in = [_key_impl(x) if _is_key(x) else None for x in leaves]
     tree_text = re.sub(r" at 0x[0-9a-f]+", "", repr(tree))  # MJX's contact node prints object addresses
     ident = hashlib.sha256(f"{key}|{source_key()}|{tree_text}|{_signature(leaves)}".encode()).hexdigest()[:24]
     path = store / f"{name}-{ident}.bin"
     donated = tuple(i for i, d in enumerate(donate(args) if donate else []) if d)
     index = _index(store, name, key)
-    ahead = _taken(path, leaves)
+    ahead = _taken(path)
     if ahead is not None:
         return ahead
     if path.is_file():
@@ -213,10 +282,7 @@ def _load_or_export(fn, name, key, args, leaves, tree, store: Path, donate):
             box["keys_out"] = [jax.random.key_impl(x) if _is_key(x) else None for x in out_leaves]
             return [jax.random.key_data(x) if _is_key(x) else x for x in out_leaves]
 
-        raw_specs = [jax.ShapeDtypeStruct(jax.random.key_data(x).shape if _is_key(x) else x.shape,
-                                          jax.random.key_data(x).dtype if _is_key(x) else x.dtype,
-                                          sharding=getattr(x, "sharding", None)) for x in leaves]
-        exported = jax.export.export(jax.jit(flat_fn))(*raw_specs)
+        exported = jax.export.export(jax.jit(flat_fn))(*[_raw(x) for x in leaves])
         out_tree, keys_out = box["out_tree"], box["keys_out"]
         store.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")

@@ -79,12 +79,12 @@ def _run(cells: list[SweepConfig], controller, progress, first: int, saver: "Sav
     cfg = cells[0]  # the programs' settings (every cell's but the traced ones)
     if controller is None or isinstance(controller, str):
         name = controller or "kmfdq"
-        warm.prefetch(cfg, name)  # loaded in the background while the host draws the trials
+        loading = warm.prefetch(cfg, name)  # loaded in the background while the host draws the trials
         fam = registry.family(name, cfg)
         fixed = [registry.build(name, c) for c in cells]  # for the horizon: explore_max is a number
         values = [registry.knobs(fam, c) for c in cells]
     else:
-        fam, fixed, values = controller, [controller] * len(cells), [{}] * len(cells)
+        fam, fixed, values, loading = controller, [controller] * len(cells), [{}] * len(cells), set()
     sizes, horizons = [c.trials.n for c in cells], [horizon(c, k) for c, k in zip(cells, fixed)]
     n, h, chunk = sum(sizes), max(horizons), cfg.run.chunk
     ro = programs(cfg, fam)
@@ -103,10 +103,14 @@ def _run(cells: list[SweepConfig], controller, progress, first: int, saver: "Sav
                            column([c.primitive.brake_damping for c in cells], dtype))
     setup = rollout.setup_of(draws, column([c.trials.budget for c in cells], jnp.int32),
                              column([c.controller.sigma for c in cells], dtype), phys, knobs)
+    if "run_chunk" not in loading:  # a cold start: XLA compiles the chunk program while FK and the start run
+        warm.chunk_ahead(ro, setup, draws.q_start, draws.key, width * ndev)
     # FK on one device, then shard: a trial's target pose does not depend on the device count
     targets = ro.fk(setup, draws.q_target)
     draws, setup, targets = rollout.shard((draws, setup, targets), ro.mesh)
     carry = ro.start(setup, draws.q_start, draws.key)
+    if "run_chunk" not in loading:  # and the other programs of the loop while it does
+        warm.loop_ahead(ro, setup, carry, width * ndev)
     real = np.arange(block * ndev) < n  # the rest pads the last block and never runs
     host = Traces(n, h, block, carry)
     ran = []  # primitives each batch's loop ran, per device (kept on device: no sync per batch)

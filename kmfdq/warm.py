@@ -5,6 +5,11 @@ With a warm cache a short study's start-up is mostly XLA loading compiled progra
 above all. ``prefetch(cfg, controller)`` needs only the config and the controller's name (no MJX, no
 arm model), so a CLI calls it right after validating its config, and ``sweep.run`` calls it again for
 callers that did not (a program already loading or loaded is not loaded twice).
+
+On a cold start there is nothing to load: ``chunk_ahead`` then exports the chunk program as soon as its
+inputs' shapes are known and leaves XLA's compile of it, the longest by far, to the background thread
+while the host compiles and runs FK and the start, and ``loop_ahead`` compiles the loop's other programs
+while that compile goes on, instead of after it.
 """
 
 from __future__ import annotations
@@ -22,15 +27,53 @@ def store_key(arm, prim, ident: str, chunk: int, devices: int | None, events: tu
     return repr((arm, prim, ident, chunk, devices, events, obs))
 
 
-def prefetch(cfg: SweepConfig, controller: str = "kmfdq") -> None:
+def prefetch(cfg: SweepConfig, controller: str = "kmfdq") -> set[str]:
     """Starts loading the stored programs a study of the named controller on ``cfg`` ran last
-    (``stored.prefetch``); nothing for a store that is off or programs never stored."""
+    (``stored.prefetch``); nothing for a store that is off or programs never stored. Returns the names
+    of those loading or loaded."""
     from kmfdq import registry  # the controllers (JAX and optax, no simulator)
 
     ident = registry.family(controller, cfg).ident
     if ident is None:
-        return
+        return set()
     key = config.program_key(cfg)
     at = store_key(key.arm, key.primitive, ident, key.run.chunk, None, key.events, key.observation)
-    for name in STUDY_PROGRAMS:
-        stored.prefetch(name, at)
+    return {name for name in STUDY_PROGRAMS if stored.prefetch(name, at)}
+
+
+def chunk_ahead(ro, setup, q_start, keys, lanes: int) -> None:
+    """Exports the chunk program for lane batches of ``lanes`` trials and compiles it in the background
+    (``stored`` programs' ``ahead``), from the shapes of the study's setup, starts and keys alone: the
+    carry's come from tracing the start, which its own call then reuses."""
+    import jax
+
+    if not hasattr(ro.run_chunk, "ahead"):  # not stored (a controller without a name)
+        return
+    spec = lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype)
+    carry = jax.eval_shape(ro.start.jitted, *jax.tree.map(spec, (setup, q_start, keys)))
+    targets = jax.ShapeDtypeStruct((q_start.shape[0], 8), q_start.dtype)
+    ro.run_chunk.ahead(*jax.tree.map(_lanes(ro, lanes), (setup, targets, carry)))
+
+
+def loop_ahead(ro, setup, carry, lanes: int) -> None:
+    """Compiles, here and now, the programs the chunk loop calls besides the chunk's (``put``, and the
+    controller's ``summary`` after it), for the study's setup and carry: while the background thread
+    compiles the chunk program, this thread would otherwise only wait for it."""
+    import jax
+    import jax.numpy as jnp
+
+    if not hasattr(ro.put, "ahead"):
+        return
+    lane = _lanes(ro, lanes)
+    idx = lane(jax.ShapeDtypeStruct((lanes,), jnp.int32))
+    ro.put.ahead(carry, idx, jax.tree.map(lane, carry), background=False)
+    ro.summary.ahead(setup, carry.cstate, background=False)
+
+
+def _lanes(ro, lanes: int):
+    """A study-wide array's spec as a lane batch of ``lanes`` rows, split over the trial mesh."""
+    import jax
+    from jax.sharding import NamedSharding, PartitionSpec as P
+
+    sharded = NamedSharding(ro.mesh, P("trials"))
+    return lambda x: jax.ShapeDtypeStruct((lanes,) + tuple(x.shape[1:]), x.dtype, sharding=sharded)

@@ -144,3 +144,31 @@ def test_prefetch_without_an_index_or_a_store_does_nothing(store, monkeypatch):
     assert _prefetched("step", "k") == []
     monkeypatch.setattr(stored, "directory", lambda: None)
     assert _prefetched("step", "k") == []
+
+
+@pytest.mark.parametrize("background", [True, False])
+def test_a_program_made_ahead_from_shapes_serves_the_call_with_such_inputs(store, background):
+    """``ahead(*specs)``: the program for inputs of those shapes and placements is exported now and compiled
+    in the background (or now); the call with such arrays takes it, also when their sharding is an
+    equivalent one (a 1-device mesh's ``P()`` for ``P("trials")``), with the jitted function's results."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+
+    traces = []
+    mesh = Mesh(np.array(jax.devices()[:1]), ("trials",))
+    on = lambda spec: NamedSharding(mesh, spec)
+    donate = lambda args: [True] * len(jax.tree.leaves(args[0])) + [False] * len(jax.tree.leaves(args[1:]))
+    f = stored.stored(step_counting(traces), "step", "k", donate)
+    key = jax.random.key(3)
+    spec = Pair(jax.ShapeDtypeStruct((), key.dtype, sharding=on(P())),
+                jax.ShapeDtypeStruct((3, 2), jnp.float32, sharding=on(P("trials"))))
+    f.ahead(spec, jax.ShapeDtypeStruct((), jnp.float32, sharding=on(P())), background=background)
+    assert len(traces) == 1 and f._cache_size() == 1
+    pair = lambda: Pair(jax.device_put(jax.random.key(3), on(P())),  # fresh buffers: the call donates them
+                        jax.device_put(jnp.arange(6.0).reshape(3, 2), on(P())))
+    want = step_counting([])(pair(), 2.0)
+    got = f(pair(), jnp.float32(2.0))
+    assert len(traces) == 1 and f._cache_size() == 1  # the program made ahead
+    np.testing.assert_array_equal(got[0].x, want[0].x)
+    np.testing.assert_array_equal(jax.random.key_data(got[0].key), jax.random.key_data(want[0].key))
+    np.testing.assert_array_equal(f(pair(), jnp.float32(2.0))[1]["sum"], want[1]["sum"])
+    stored._AHEAD.clear()
