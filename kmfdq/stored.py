@@ -13,7 +13,10 @@ as their raw key data.
 Loading a stored program still costs XLA's load of its executable from the persistent cache (a second
 and more for a study's chunk program on a 2-core CPU). ``prefetch()`` starts that load in a background
 thread, from an index of the program each name and key ran last, so that it overlaps the host's own
-work (drawing trials, FK, the start) instead of following it.
+work (drawing trials, FK, the start) instead of following it. Where nothing is stored yet, a wrapper's
+``ahead(*specs)`` exports the program for inputs of those shapes and leaves XLA's compile of it to the
+same thread. Inputs are matched by placement (``_place``), not by sharding object, so that a program
+made from shapes serves arrays whose shardings are equivalent.
 """
 
 from __future__ import annotations
@@ -97,7 +100,8 @@ def _is_key(x) -> bool:
 
 
 def _key_impl(x):
-    """The PRNG implementation of a key array, or of a ShapeDtypeStruct of keys (from its dtype)."""
+    """The PRNG implementation of a key array, or of a ShapeDtypeStruct of keys (from its dtype, whose
+    ``_impl`` is the only public-facing way there: ``jax.random.key_impl`` takes arrays alone)."""
     return jax.random.key_impl(x) if isinstance(x, jax.Array) else x.dtype._impl
 
 
