@@ -98,7 +98,7 @@ def _prefetched(name: str, key: str):
     stored._LOADED.clear()
     before = set(stored._AHEAD)
     stored.prefetch(name, key)
-    new = [f for p, f in stored._AHEAD.items() if p not in before]
+    new = [f for p, f in list(stored._AHEAD.items()) if p not in before]
     for f in new:
         f.result()
     return new
@@ -118,7 +118,8 @@ def test_a_prefetched_program_serves_the_next_call_with_the_inputs_it_ran_with_l
         path.unlink()  # served from the prefetched load, not from the file
     again = stored.stored(step_counting(traces), "step", "k", donate)
     got = again(pair(), 2.0)
-    assert len(traces) == 1 and not stored._AHEAD
+    mine = lambda: [p for p in stored._AHEAD if p.parent == store]  # (other tests' loads may be pending)
+    assert len(traces) == 1 and not mine()
     assert jnp.issubdtype(got[0].key.dtype, jax.dtypes.prng_key)
     np.testing.assert_array_equal(jax.random.key_data(got[0].key), jax.random.key_data(want[0].key))
     np.testing.assert_array_equal(got[0].x, want[0].x)
@@ -126,7 +127,7 @@ def test_a_prefetched_program_serves_the_next_call_with_the_inputs_it_ran_with_l
     np.testing.assert_array_equal(again(pair(), 2.0)[0].x, want[0].x)  # called again: the same program
     assert again._cache_size() == 1
     stored.prefetch("step", "k")  # loaded in this process: not loaded again
-    assert not stored._AHEAD
+    assert not mine()
     # the index now names the program of (4, 2) inputs: a prefetch loads that one, which (3, 2) inputs do not take
     stored.stored(step_counting(traces), "step", "k", donate)(Pair(jax.random.key(1), jnp.ones((4, 2))), 2.0)
     assert len(traces) == 2
@@ -134,7 +135,8 @@ def test_a_prefetched_program_serves_the_next_call_with_the_inputs_it_ran_with_l
     fresh = stored.stored(step_counting(traces), "step", "k", donate)
     np.testing.assert_array_equal(fresh(pair(), 2.0)[0].x, want[0].x)
     assert len(traces) == 3  # its file was deleted above: exported afresh
-    stored._AHEAD.clear()
+    for p in mine():
+        stored._AHEAD.pop(p)
 
 
 def test_prefetch_without_an_index_or_a_store_does_nothing(store, monkeypatch):
@@ -171,4 +173,3 @@ def test_a_program_made_ahead_from_shapes_serves_the_call_with_such_inputs(store
     np.testing.assert_array_equal(got[0].x, want[0].x)
     np.testing.assert_array_equal(jax.random.key_data(got[0].key), jax.random.key_data(want[0].key))
     np.testing.assert_array_equal(f(pair(), jnp.float32(2.0))[1]["sum"], want[1]["sum"])
-    stored._AHEAD.clear()
