@@ -14,7 +14,9 @@ from kmfdq import dq  # noqa: E402
 
 
 def _save(fig, path: Path) -> None:
-    fig.tight_layout()
+    # constrained layout does tight_layout's job in about half its time (README, Performance): a grid
+    # draws one figure per cell
+    fig.set_layout_engine("constrained")
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
