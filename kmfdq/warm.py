@@ -44,7 +44,7 @@ def prefetch(cfg: SweepConfig, controller: str = "kmfdq") -> set[str]:
 def chunk_ahead(ro, setup, q_start, keys, lanes: int) -> None:
     """Exports the chunk program for lane batches of ``lanes`` trials and compiles it in the background
     (``stored`` programs' ``ahead``), from the shapes of the study's setup, starts and keys alone: the
-    carry's come from tracing the start, which its own call then reuses."""
+    carry's come from tracing the start (``jax.eval_shape``)."""
     import jax
 
     if not hasattr(ro.run_chunk, "ahead"):  # not stored (a controller without a name)
