@@ -14,6 +14,10 @@ while that compile goes on, instead of after it.
 
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
+from jax.sharding import NamedSharding, PartitionSpec as P
+
 from kmfdq import config, stored
 from kmfdq.config import SweepConfig
 
@@ -45,8 +49,6 @@ def chunk_ahead(ro, setup, q_start, keys, lanes: int) -> None:
     """Exports the chunk program for lane batches of ``lanes`` trials and compiles it in the background
     (``stored`` programs' ``ahead``), from the shapes of the study's setup, starts and keys alone: the
     carry's come from tracing the start (``jax.eval_shape``)."""
-    import jax
-
     if not hasattr(ro.run_chunk, "ahead"):  # not stored (a controller without a name)
         return
     spec = lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype)
@@ -59,9 +61,6 @@ def loop_ahead(ro, setup, carry, lanes: int) -> None:
     """Compiles, here and now, the programs the chunk loop calls besides the chunk's (``put``, and the
     controller's ``summary`` after it), for the study's setup and carry: while the background thread
     compiles the chunk program, this thread would otherwise only wait for it."""
-    import jax
-    import jax.numpy as jnp
-
     if not hasattr(ro.put, "ahead"):
         return
     lane = _lanes(ro, lanes)
@@ -72,8 +71,5 @@ def loop_ahead(ro, setup, carry, lanes: int) -> None:
 
 def _lanes(ro, lanes: int):
     """A study-wide array's spec as a lane batch of ``lanes`` rows, split over the trial mesh."""
-    import jax
-    from jax.sharding import NamedSharding, PartitionSpec as P
-
     sharded = NamedSharding(ro.mesh, P("trials"))
     return lambda x: jax.ShapeDtypeStruct((lanes,) + tuple(x.shape[1:]), x.dtype, sharding=sharded)

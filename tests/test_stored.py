@@ -173,3 +173,19 @@ def test_a_program_made_ahead_from_shapes_serves_the_call_with_such_inputs(store
     np.testing.assert_array_equal(got[0].x, want[0].x)
     np.testing.assert_array_equal(jax.random.key_data(got[0].key), jax.random.key_data(want[0].key))
     np.testing.assert_array_equal(f(pair(), jnp.float32(2.0))[1]["sum"], want[1]["sum"])
+
+
+def test_a_cli_can_prefetch_before_the_simulator_is_imported():
+    """``warm.prefetch`` needs the config and the controller's name only: a CLI starts the loads before
+    importing MJX (the point of calling it early), so it must not import MJX itself."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = ("import sys; from kmfdq import config, warm; warm.prefetch(config.SweepConfig()); "
+            "assert 'mujoco' not in sys.modules, sorted(m for m in sys.modules if 'mujoco' in m)")
+    root = Path(__file__).resolve().parents[1]
+    p = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "PYTHONPATH": str(root)})
+    assert p.returncode == 0, p.stderr[-2000:]
