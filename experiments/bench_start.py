@@ -46,7 +46,8 @@ def once(tree: Path, cfg: Path, out: Path, cache: Path, pycache: Path | None = N
     tm = m["provenance"]["time"]
     imports = tm["process_age_at_start_s"] or 0.0
     return dict(wall_s=wall, imports_s=imports, trace_s=tm["trace_s"], lower_s=tm["lower_s"], xla_s=tm["xla_s"],
-                run_s=tm["run_s"], background_s=tm.get("background_s", 0.0), compiles=tm["compiles"], rest_s=wall - imports - tm["wall_s"],
+                run_s=tm["run_s"], background_s=tm.get("background_s", 0.0), compiles=tm["compiles"],
+                rest_s=wall - imports - tm["wall_s"],
                 success_rate=m["success_rate"], steps_median=m["steps_median"])
 
 

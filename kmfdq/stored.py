@@ -95,6 +95,12 @@ def _place(sharding) -> tuple | None:
     return ("mesh", tuple(d.id for d in mesh.devices.flat), mesh.devices.shape, tuple(mesh.axis_names), spec)
 
 
+def _sig(tree, leaves) -> tuple:
+    """What tells a wrapper's programs apart, per call (the chunk loop's hot path): the input structure and
+    each input's shape, dtype and placement, hashable, with no hashing of reprs."""
+    return tree, tuple((x.shape, x.dtype, _place(getattr(x, "sharding", None))) for x in leaves)
+
+
 def _is_key(x) -> bool:
     return jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
 
@@ -124,8 +130,7 @@ def stored(fn: Callable, name: str, key: str, donate: Callable[[tuple], list[boo
             return fn(*args)
         leaves, tree = jax.tree.flatten(args)
         leaves = [x if hasattr(x, "shape") else jnp.asarray(x) for x in leaves]  # a Python number: an array
-        # per call (the chunk loop's hot path): hashable avals and placements, no hashing of reprs
-        sig = (tree, tuple((x.shape, x.dtype, _place(getattr(x, "sharding", None))) for x in leaves))
+        sig = _sig(tree, leaves)
         if sig not in programs:
             programs[sig] = _load_or_export(fn, name, key, args, leaves, tree, store, donate)
         run, out_tree, keys_out = programs[sig]
@@ -145,7 +150,7 @@ def stored(fn: Callable, name: str, key: str, donate: Callable[[tuple], list[boo
         if store is None:
             return
         leaves, tree = jax.tree.flatten(specs)
-        sig = (tree, tuple((x.shape, x.dtype, _place(x.sharding)) for x in leaves))
+        sig = _sig(tree, leaves)
         if sig in programs:
             return
         run, out_tree, keys_out = _load_or_export(fn, name, key, specs, leaves, tree, store, donate)
@@ -188,16 +193,17 @@ def _index(store: Path, name: str, key: str) -> Path:
 
 
 def _specs(leaves) -> list[tuple]:
-    """Per flat input (raw key data for keys): shape, dtype and where it lives (devices and partition spec)."""
+    """Per flat input (raw key data for keys): shape, dtype and its mesh sharding as it was (devices, mesh
+    shape, axes, partition spec), not its ``_place``: the persistent cache keys a compile by the exact
+    shardings, and a prefetch that lowered for an equivalent one (a single device for a 1-device mesh)
+    would compile the chunk program afresh (README, Performance)."""
     out = []
-    for x in leaves:
-        raw = _raw(x)
-        sh = getattr(x, "sharding", None)
-        mesh = getattr(sh, "mesh", None)
+    for r in map(_raw, leaves):
+        mesh = getattr(r.sharding, "mesh", None)
         place = None
         if mesh is not None and hasattr(mesh, "devices"):
-            place = ("mesh", [d.id for d in mesh.devices.flat], mesh.devices.shape, mesh.axis_names, sh.spec)
-        out.append((tuple(raw.shape), str(raw.dtype), place))
+            place = ("mesh", [d.id for d in mesh.devices.flat], mesh.devices.shape, mesh.axis_names, r.sharding.spec)
+        out.append((tuple(r.shape), str(r.dtype), place))
     return out
 
 
@@ -263,8 +269,6 @@ def _load_or_export(fn, name, key, args, leaves, tree, store: Path, donate):
     tree_text = re.sub(r" at 0x[0-9a-f]+", "", repr(tree))  # MJX's contact node prints object addresses
     ident = hashlib.sha256(f"{key}|{source_key()}|{tree_text}|{_signature(leaves)}".encode()).hexdigest()[:24]
     path = store / f"{name}-{ident}.bin"
-    donated = tuple(i for i, d in enumerate(donate(args) if donate else []) if d)
-    index = _index(store, name, key)
     ahead = _taken(path)
     if ahead is not None:
         return ahead
@@ -293,7 +297,8 @@ def _load_or_export(fn, name, key, args, leaves, tree, store: Path, donate):
         outputs = pickle.dumps((out_tree, keys_out))
         tmp.write_bytes(pickle.dumps({"hlo": exported.serialize(), "outputs": outputs}))
         os.replace(tmp, path)
-    _write_index(index, {"file": path.name, "specs": _specs(leaves), "donated": donated})
+    donated = tuple(i for i, d in enumerate(donate(args) if donate else []) if d)
+    _write_index(_index(store, name, key), {"file": path.name, "specs": _specs(leaves), "donated": donated})
     return jax.jit(exported.call, donate_argnums=donated), out_tree, keys_out
 
 

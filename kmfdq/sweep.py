@@ -103,13 +103,14 @@ def _run(cells: list[SweepConfig], controller, progress, first: int, saver: "Sav
                            column([c.primitive.brake_damping for c in cells], dtype))
     setup = rollout.setup_of(draws, column([c.trials.budget for c in cells], jnp.int32),
                              column([c.controller.sigma for c in cells], dtype), phys, knobs)
-    if "run_chunk" not in loading:  # a cold start: XLA compiles the chunk program while FK and the start run
+    cold = "run_chunk" not in loading
+    if cold:  # XLA compiles the chunk program in the background while FK and the start run
         warm.chunk_ahead(ro, setup, draws.q_start, draws.key, width * ndev)
     # FK on one device, then shard: a trial's target pose does not depend on the device count
     targets = ro.fk(setup, draws.q_target)
     draws, setup, targets = rollout.shard((draws, setup, targets), ro.mesh)
     carry = ro.start(setup, draws.q_start, draws.key)
-    if "run_chunk" not in loading:  # and the other programs of the loop while it does
+    if cold:  # and this thread the loop's other programs while that compile goes on
         warm.loop_ahead(ro, setup, carry, width * ndev)
     real = np.arange(block * ndev) < n  # the rest pads the last block and never runs
     host = Traces(n, h, block, carry)
