@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import enum
 
+import jax
 import numpy as np
 
 from kmfdq import dq, quat
@@ -47,8 +48,34 @@ def split(r: dict, sizes: list[int], horizons: list[int]) -> list[dict]:
     return out
 
 
+ROWS = 16
+"""Rows per call of the harness's op-by-op arithmetic on per-trial arrays (:func:`rowwise`)."""
+
+
+def rowwise(f, *xs, rows: int = ROWS):
+    """``f`` over host arrays' leading axis in calls of exactly ``rows`` rows (the last padded with
+    copies of its last row), as numpy arrays: an op-by-op ``f`` then compiles its operations for one
+    shape, not once more for every new trial count (a grid's cells together)."""
+    xs = [np.asarray(x) for x in xs]
+    b = xs[0].shape[0]
+    if b == 0:
+        return jax.tree.map(np.asarray, f(*xs))
+    padded = [np.concatenate([x, np.repeat(x[-1:], -b % rows, 0)]) for x in xs]
+    outs = [f(*(x[i:i + rows] for x in padded)) for i in range(0, b, rows)]
+    return jax.tree.map(lambda *y: np.concatenate([np.asarray(v) for v in y])[:b], *outs)
+
+
+def distances(a, b) -> np.ndarray:
+    """DQdist between poses (op by op, as :func:`rowwise`)."""
+    return rowwise(dq.dist, a, b)
+
+
 def errors(pose, target) -> tuple[np.ndarray, np.ndarray]:
     """Final position error (m) and orientation error (rad) between poses."""
+    return rowwise(_errors, pose, target)
+
+
+def _errors(pose, target):
     pos = np.linalg.norm(np.asarray(dq.translation(pose) - dq.translation(target)), axis=-1)
     ori = np.asarray(quat.angle(quat.mul(quat.conj(dq.rotation(pose)), dq.rotation(target))))
     return pos, ori
@@ -88,8 +115,8 @@ def collect(trials, targets, stats, pose, final_dist, traces, summary: dict, lan
         after_link_scale=np.asarray(trials.link_scale) * after.link_scale,
         after_mass_scale=np.asarray(after.mass_scale), after_joint_offset_rad=np.asarray(after.joint_offset),
         after_tool=np.asarray(after.tool), after_tool_quat=np.asarray(after.tool_quat),
-        **({} if rested is None else dict(rest_pose=np.asarray(rested), rest_drift=np.asarray(dq.dist(pose, rested)),
-                                          rest_dist=np.asarray(dq.dist(rested, target)))),
+        **({} if rested is None else dict(rest_pose=np.asarray(rested), rest_drift=distances(pose, rested),
+                                          rest_dist=distances(rested, target))),
         **{k: np.asarray(v) for k, v in summary.items()},
     )
 

@@ -164,8 +164,10 @@ class Rollout(NamedTuple):
 
     ``setup`` is a :class:`Setup`: the per-trial MJX models, budgets and controller settings come from it
     inside each program.
-    Arrays of all trials are sharded over ``mesh`` in contiguous blocks; ``take`` and ``put`` move
-    lanes between those and a lane batch by per-device local indices (see ``sweep.run``).
+    Per-trial arrays are sharded over ``mesh`` in contiguous blocks; ``take``, ``take_into`` and ``put``
+    move lanes between such a block and a lane batch by per-device local indices (see ``sweep.run``,
+    which holds a study's trials in blocks of one lane batch's size, so that no program's shape depends
+    on the trial count).
     """
 
     mesh: Mesh
@@ -174,6 +176,7 @@ class Rollout(NamedTuple):
     fk: Callable  # (setup, q) -> poses of the arms after their events: reachable targets, harness only
     run_chunk: Callable  # (setup, targets, carry) -> (carry, TraceRow (chunk, B, ...), executed)
     take: Callable  # (tree, idx) -> the lanes idx of every leaf (idx beyond a block: a repeated lane)
+    take_into: Callable  # (lanes, tree, idx) -> lanes, those whose idx lies within the block taken from tree
     put: Callable  # (tree, idx, lanes) -> tree with lanes written back (idx beyond a block: dropped)
     summary: Callable  # (setup, controller states (B, ...)) -> {name: (B,)}, the controller's report
     retarget: Callable  # (setup, controller states (B, ...)) -> states for a new target, memory kept
@@ -320,6 +323,13 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller | Family, chunk: i
         return local(lambda t, i: jax.tree.map(lambda x: x.at[i].get(mode="clip"), t),
                      in_specs=(P("trials"), P("trials")), out_specs=P("trials"))(tree, idx)
 
+    def take_into(lanes, tree, idx):
+        def local_take(a, t, i):
+            inside = i < jax.tree.leaves(t)[0].shape[0]
+            mask = lambda x: inside.reshape(inside.shape + (1,) * (x.ndim - 1))
+            return jax.tree.map(lambda y, x: jnp.where(mask(x), x.at[i].get(mode="clip"), y), a, t)
+        return local(local_take, in_specs=(P("trials"),) * 3, out_specs=P("trials"))(lanes, tree, idx)
+
     def put(tree, idx, lanes):
         return local(lambda t, i, v: jax.tree.map(lambda x, y: x.at[i].set(y, mode="drop"), t, v),
                      in_specs=(P("trials"), P("trials"), P("trials")), out_specs=P("trials"))(tree, idx, lanes)
@@ -327,11 +337,12 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller | Family, chunk: i
     summary = lambda s, c: controller(s).summary(c)
     retarget = lambda s, c: controller(s).retarget(c)
     programs = dict(start=jax.jit(start), fk=jax.jit(fk), run_chunk=jax.jit(run_chunk, donate_argnums=2),
-                    take=jax.jit(take), put=jax.jit(put, donate_argnums=0), summary=jax.jit(jax.vmap(summary)),
+                    take=jax.jit(take), take_into=jax.jit(take_into, donate_argnums=0),
+                    put=jax.jit(put, donate_argnums=0), summary=jax.jit(jax.vmap(summary)),
                     retarget=jax.jit(jax.vmap(retarget)), rest=jax.jit(rest))
     if family.ident is not None:  # a named controller: its programs can be kept on disk (kmfdq.stored)
         key = warm.store_key(desc, prim, family.ident, chunk, devices, events, obs)
-        donate = dict(run_chunk=lambda a: _mask(a, 2), put=lambda a: _mask(a, 0))
+        donate = dict(run_chunk=lambda a: _mask(a, 2), take_into=lambda a: _mask(a, 0), put=lambda a: _mask(a, 0))
         programs = {k: stored.stored(f, k, key, donate.get(k)) for k, f in programs.items()}
     programs["fk"] = functools.partial(in_batches, programs["fk"], FK_BATCH)
     return Rollout(mesh, family, **programs)

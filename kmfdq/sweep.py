@@ -8,6 +8,8 @@ batches as they fill, so finished trials cost nothing: the study costs the steps
 not its slowest trial times the number of trials, and a study of any size runs the same compiled
 program (for a given lane width and device count). The trial axis is split over every visible
 device; each device packs and steps its own block of trials, with no communication between devices.
+On the devices the trials are held in blocks of one lane batch each, so no program has the shape of
+the whole study: a grid's cells together compile nothing a single cell did not.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from kmfdq import checkpoint, config, dq, events, registry, results, rollout, trials, warm
+from kmfdq import arm, checkpoint, config, events, registry, results, rollout, trials, warm
 from kmfdq.config import SweepConfig
 from kmfdq.controller import Controller, Family
 from kmfdq.rollout import TraceRow
@@ -94,61 +96,107 @@ def _run(cells: list[SweepConfig], controller, progress, first: int, saver: "Sav
     padded = sizes[:-1] + [sizes[-1] + block * ndev - n]  # the last cell's trials pad the last block
     dtype = jnp.zeros(()).dtype
     draws = [trials.sample(c, np.arange(first, first + m)) for c, m in zip(cells, padded)]
-    draws = draws[0] if len(draws) == 1 else jax.tree.map(lambda *x: jnp.concatenate(x), *draws)
-    column = lambda per_cell, dt: jnp.asarray(np.repeat(np.asarray(per_cell), padded, axis=0), dt)  # cell → trials
+    impl = jax.random.key_impl(draws[0].key)
+    draws = jax.tree.map(lambda *x: np.concatenate([_raw(v) for v in x]), *draws)  # on the host, keys as data
+    column = lambda per_cell, dt: np.repeat(np.asarray(per_cell), padded, axis=0).astype(dt)  # cell → trials
     names = fam.knobs if isinstance(fam, Family) else ()
     knobs = column(np.asarray([[v[k] for k in names] for v in values], np.float64).reshape(len(cells), len(names)),
                    dtype)
     phys = rollout.Physics(column([c.arm.damping for c in cells], dtype),
                            column([c.primitive.brake_damping for c in cells], dtype))
-    setup = rollout.setup_of(draws, column([c.trials.budget for c in cells], jnp.int32),
-                             column([c.controller.sigma for c in cells], dtype), phys, knobs)
+    setup = rollout.Setup(arm.Variation(draws.link_scale, draws.link_masses), draws.event_at, draws.obs_key,
+                          column([c.trials.budget for c in cells], np.int32),
+                          column([c.controller.sigma for c in cells], dtype), knobs, phys)
+    # The device holds the trials in blocks of one lane batch (``width`` trials per device): every program
+    # then has the shapes of a block, whatever the trial count, so a grid's cells together, or a study of
+    # another size, compile nothing a 100-trial study did not.
+    rows = [np.arange(ndev)[:, None] * block + np.minimum(np.arange(b, b + width), block - 1)
+            for b in range(0, block, width)]  # a device's rows past its last trial repeat it
+    keys = lambda raw: jax.random.wrap_key_data(jnp.asarray(raw), impl=impl)
     cold = "run_chunk" not in loading
-    if cold:  # XLA compiles the chunk program in the background while FK and the start run
-        warm.chunk_ahead(ro, setup, draws.q_start, draws.key, width * ndev)
-    # FK on one device, then shard: a trial's target pose does not depend on the device count
-    targets = ro.fk(setup, draws.q_target)
-    draws, setup, targets = rollout.shard((draws, setup, targets), ro.mesh)
-    carry = ro.start(setup, draws.q_start, draws.key)
+    blocks = []
+    for i, r in enumerate(rows):
+        at = lambda x: x[r.reshape(-1)]
+        s = jax.tree.map(lambda x: jnp.asarray(at(x)), setup._replace(obs_key=None))
+        s = s._replace(obs_key=keys(at(setup.obs_key)))
+        q_start, key = jnp.asarray(at(draws.q_start)), keys(at(draws.key))
+        if i == 0 and cold:  # XLA compiles the chunk program in the background while FK and the starts run
+            warm.chunk_ahead(ro, s, q_start, key, width * ndev)
+        # FK on one device, then shard: a trial's target pose does not depend on the device count
+        targets = ro.fk(s, jnp.asarray(at(draws.q_target)))
+        s, targets, q_start, key = rollout.shard((s, targets, q_start, key), ro.mesh)
+        blocks.append([s, targets, ro.start(s, q_start, key)])
     if cold:  # and this thread the loop's other programs while that compile goes on
-        warm.loop_ahead(ro, setup, carry, width * ndev)
+        warm.loop_ahead(ro, blocks[0], width * ndev)
+    unblock = functools.partial(_unblock, ndev=ndev, block=block)
     real = np.arange(block * ndev) < n  # the rest pads the last block and never runs
-    host = Traces(n, h, block, carry)
+    host = Traces(n, h, block, blocks[0][2])
     ran = []  # primitives each batch's loop ran, per device (kept on device: no sync per batch)
     t0, lane_steps0 = 0, 0
     if saver is not None and saver.resumed is not None:
-        t0, carry, lane_steps0 = saver.resume(carry, host)
+        t0, carries, lane_steps0 = saver.resume([b[2] for b in blocks], host)
+        for b, c in zip(blocks, carries):
+            b[2] = c
+    finished = lambda: unblock([_finished(b[2].stats, b[0].budget) for b in blocks])
     # Summed on the host: a jax sum over the devices' counts is an all-reduce, and with as many CPU devices
     # as XLA's pool threads several in flight can take every thread while waiting for the other device
     # (XLA aborts the process after 40 s: the SIGABRT of issue 15).
     lane_steps = lambda: lane_steps0 + width * int(sum(np.asarray(r).sum() for r in ran))
     for t in range(t0, h, chunk):
-        fin = np.asarray(rollout.finished(carry.stats, setup.budget)) | ~real
+        fin = finished() | ~real
         if progress:
             progress(t, h, int(fin[:n].sum()), n)
         if fin.all():
             break
         if saver is not None and t > t0:
-            saver.maybe_save(t, carry, host, lane_steps)
+            saver.maybe_save(t, [b[2] for b in blocks], host, lane_steps)
         for idx in lane_batches(~fin.reshape(ndev, block), width):
-            lane_idx = rollout.shard(jnp.asarray(idx.reshape(-1)), ro.mesh)
-            lane_carry, trace, steps = ro.run_chunk(*ro.take((setup, targets, carry), lane_idx))
-            carry = ro.put(carry, lane_idx, lane_carry)
+            # an empty lane (idx = block) repeats the device's last trial, as a take from one block does
+            which, j = np.divmod(np.minimum(idx, block - 1), width)
+            used = np.unique(which)
+            sel = lambda b, keep: rollout.shard(jnp.asarray(np.where(keep & (which == b), j, width).reshape(-1)),
+                                                ro.mesh)
+            lanes = ro.take(tuple(blocks[used[0]]), sel(used[0], True))
+            for b in used[1:]:
+                lanes = ro.take_into(lanes, tuple(blocks[b]), sel(b, True))
+            lane_carry, trace, steps = ro.run_chunk(*lanes)
+            for b in used:
+                blocks[b][2] = ro.put(blocks[b][2], sel(b, idx < block), lane_carry)
             host.add(t, idx, trace)
             ran.append(steps)
     else:  # the horizon ran out (a trial can not outlast it: horizon() counts every primitive)
         if progress:
-            progress(h, h, int(np.asarray(rollout.finished(carry.stats, setup.budget))[:n].sum()), n)
-    first_n = lambda tree: jax.tree.map(lambda x: np.asarray(x)[:n], tree)
-    pose, target = first_n(carry.pose), first_n(targets)
-    final_dist = np.asarray(dq.dist(pose, target))  # op by op: jitted, dq.dist rounds the errors otherwise
+            progress(h, h, int(finished()[:n].sum()), n)
+    first_n = lambda tree: jax.tree.map(lambda x: x[:n], tree)
+    pose, target = unblock([b[2].pose for b in blocks])[:n], unblock([b[1] for b in blocks])[:n]
+    final_dist = results.distances(pose, target)  # op by op: jitted, dq.dist rounds the errors otherwise
     # Under gravity a reached pose must hold: the arm left a while longer at the controller's holding torque.
-    rested = first_n(ro.rest(setup, carry)) if cfg.arm.gravity else None
-    after = _after(cfg.events, cfg.arm.n, np.asarray(draws.event_at)[:n], pose.dtype)
-    r = results.collect(first_n(draws._replace(key=None, obs_key=None)), target, first_n(carry.stats), pose,
-                        final_dist, host.fill(final_dist), first_n(ro.summary(setup, carry.cstate)), lane_steps(),
-                        jax.tree.map(np.asarray, after), rested)
+    rested = unblock([ro.rest(s, c) for s, _, c in blocks])[:n] if cfg.arm.gravity else None
+    after = results.rowwise(lambda at: _after(cfg.events, cfg.arm.n, at, pose.dtype), draws.event_at[:n])
+    summary = first_n(unblock([ro.summary(s, c.cstate) for s, _, c in blocks]))
+    r = results.collect(first_n(draws._replace(key=None, obs_key=None)), target,
+                        first_n(unblock([b[2].stats for b in blocks])), pose, final_dist, host.fill(final_dist),
+                        summary, lane_steps(), after, rested)
     return results.split(r, sizes, horizons)
+
+
+def _raw(x) -> np.ndarray:
+    """A host copy of an array (of typed PRNG keys: their key data)."""
+    return np.asarray(jax.random.key_data(x) if jnp.issubdtype(x.dtype, jax.dtypes.prng_key) else x)
+
+
+def _finished(stats: rollout.Stats, budget) -> np.ndarray:
+    """``rollout.finished``, on the host."""
+    st = jax.tree.map(np.asarray, stats)
+    return st.held | st.nan | (st.control_steps >= np.asarray(budget))
+
+
+def _unblock(parts, ndev: int, block: int):
+    """Per-trial arrays (ndev · block, ...) in trial order, on the host, from the same leaves of each block."""
+    def join(*xs):
+        x = np.stack([np.asarray(v).reshape((ndev, -1) + v.shape[1:]) for v in xs], axis=1)
+        return x.reshape((ndev, -1) + x.shape[3:])[:, :block].reshape((ndev * block,) + x.shape[3:])
+    return jax.tree.map(join, *parts)
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1, 3))

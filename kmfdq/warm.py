@@ -21,7 +21,7 @@ from jax.sharding import NamedSharding, PartitionSpec as P
 from kmfdq import config, stored
 from kmfdq.config import SweepConfig
 
-STUDY_PROGRAMS = ("run_chunk", "take", "put", "start", "summary", "rest")
+STUDY_PROGRAMS = ("run_chunk", "take", "take_into", "put", "start", "summary", "rest")
 """The stored programs a study calls besides FK, in the order the background thread loads them: the
 chunk's, the largest, first (the host meanwhile draws the trials and loads FK itself)."""
 
@@ -42,7 +42,8 @@ def prefetch(cfg: SweepConfig, controller: str = "kmfdq") -> set[str]:
         return set()
     key = config.program_key(cfg)
     at = store_key(key.arm, key.primitive, ident, key.run.chunk, None, key.events, key.observation)
-    return {name for name in STUDY_PROGRAMS if stored.prefetch(name, at)}
+    unused = {"take_into"} if cfg.trials.n <= cfg.run.lanes else set()  # the trials fit one block (sweep.run)
+    return {name for name in STUDY_PROGRAMS if name not in unused and stored.prefetch(name, at)}
 
 
 def chunk_ahead(ro, setup, q_start, keys, lanes: int) -> None:
@@ -57,14 +58,17 @@ def chunk_ahead(ro, setup, q_start, keys, lanes: int) -> None:
     ro.run_chunk.ahead(*jax.tree.map(_lanes(ro, lanes), (setup, targets, carry)))
 
 
-def loop_ahead(ro, setup, carry, lanes: int) -> None:
-    """Compiles, here and now, the programs the chunk loop calls besides the chunk's (``put``, and the
-    controller's ``summary`` after it), for the study's setup and carry: while the background thread
-    compiles the chunk program, this thread would otherwise only wait for it."""
+def loop_ahead(ro, block, lanes: int) -> None:
+    """Compiles, here and now, the programs the chunk loop calls besides the chunk's and the first take
+    (``take_into``, ``put``, and the controller's ``summary`` after the loop) for a block of the study's
+    trials, ``[setup, targets, carry]``: while the background thread compiles the chunk program, this
+    thread would otherwise only wait for it."""
     if not hasattr(ro.put, "ahead"):
         return
+    setup, _, carry = block
     lane = _lanes(ro, lanes)
     idx = lane(jax.ShapeDtypeStruct((lanes,), jnp.int32))
+    ro.take_into.ahead(jax.tree.map(lane, tuple(block)), tuple(block), idx, background=False)
     ro.put.ahead(carry, idx, jax.tree.map(lane, carry), background=False)
     ro.summary.ahead(setup, carry.cstate, background=False)
 
