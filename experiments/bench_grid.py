@@ -8,7 +8,8 @@ run of the first cell, so the comparison is warm start against warm start, compi
   settings run as one rollout of one compiled program);
 * the cells one by one: ``experiments/robustness.py --config CELL`` for each cell's own config.
 It reports both wall times and their ratio, the grid's rollouts and compiled chunk programs, and
-whether each cell's arrays equal its separate run's (they should, bit for bit).
+whether each cell's arrays equal its separate run's: bit for bit where packing gave its trials the same
+lane positions, up to float32 round-off elsewhere (README, Reproducibility).
 """
 
 from __future__ import annotations

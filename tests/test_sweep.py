@@ -122,6 +122,21 @@ def test_finished_trials_are_not_stepped(hundred):
         np.testing.assert_allclose(hundred["dist_trace"][i, after], hundred["final_dist"][i], atol=1e-6)  # jit vs eager
 
 
+def test_a_study_of_any_size_calls_programs_of_one_shape():
+    """The device holds the trials in blocks of one lane batch: studies of 8 and of 20 trials call each
+    program with the same shapes (a grid's cells together compile nothing a cell alone did not)."""
+    from kmfdq import registry, rollout
+
+    rollout.make_rollout.cache_clear()  # the programs' own count of the shapes they were called with
+    cfgs = [config.from_dict(config.SweepConfig, {**TINY, "trials": {**TINY["trials"], "n": n}}) for n in (8, 20)]
+    a, b = (sweep.run(c) for c in cfgs)
+    ro = sweep.programs(cfgs[0], registry.family("kmfdq", cfgs[0]))
+    for name in ("start", "take", "put", "summary"):
+        assert getattr(ro, name)._cache_size() == 1, name
+    for key in TRAJECTORY:  # and trial i is the same trial in both
+        np.testing.assert_array_equal(a[key], b[key][:8], err_msg=key)
+
+
 def test_lane_batches_pack_every_running_trial_once():
     running = np.array([[1, 0, 1, 1, 0, 1, 1], [0, 0, 0, 0, 0, 0, 1]], bool)  # 2 devices, blocks of 7
     batches = sweep.lane_batches(running, 2)
