@@ -53,15 +53,17 @@ ROWS = 16
 
 
 def rowwise(f, *xs, rows: int = ROWS):
-    """``f`` over host arrays' leading axis in calls of exactly ``rows`` rows (the last padded with
-    copies of its last row), as numpy arrays: an op-by-op ``f`` then compiles its operations for one
-    shape, not once more for every new trial count (a grid's cells together)."""
-    xs = [np.asarray(x) for x in xs]
-    b = xs[0].shape[0]
+    """``f`` over the leading axis of pytrees of arrays (numpy or JAX, typed PRNG keys too) in calls of
+    exactly ``rows`` rows, the last padded with copies of its last row; the results as numpy arrays. An
+    op-by-op ``f`` then compiles its operations for one shape, not once more for every trial count (a
+    grid's cells together), and a vmapped program rounds a row alike whatever the rows around it."""
+    b = jax.tree.leaves(xs)[0].shape[0]
     if b == 0:
         return jax.tree.map(np.asarray, f(*xs))
-    padded = [np.concatenate([x, np.repeat(x[-1:], -b % rows, 0)]) for x in xs]
-    outs = [f(*(x[i:i + rows] for x in padded)) for i in range(0, b, rows)]
+    outs = []
+    for i in range(0, b, rows):
+        at = np.minimum(np.arange(i, i + rows), b - 1)
+        outs.append(f(*jax.tree.map(lambda x: x[at], xs)))
     return jax.tree.map(lambda *y: np.concatenate([np.asarray(v) for v in y])[:b], *outs)
 
 

@@ -18,10 +18,9 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from kmfdq import arm, camera, config, dq, events as events_, primitives, stored, warm
+from kmfdq import arm, camera, config, dq, events as events_, primitives, results, stored, warm
 from kmfdq.config import Event, ObservationConfig, Primitive
 from kmfdq.controller import Controller, Family
-from kmfdq.results import REST_S
 from kmfdq.robot import Arm
 
 Array = jnp.ndarray
@@ -127,30 +126,6 @@ FK_BATCH = 16
 """Trials per call of the FK program (``Rollout.fk``): a vmapped FK rounds differently in a batch of
 1,200 than of 100 (and inside a ``lax.map`` than outside), so a grid's cells, whose trials run together,
 would get other targets than alone. In calls of a fixed size a trial's target does not depend on the rest."""
-
-
-def in_batches(f: Callable, size: int, *xs):
-    """``f`` over the leading axis in calls of exactly ``size`` rows, the last padded with copies of its
-    last row; results concatenated."""
-    b = jax.tree.leaves(xs)[0].shape[0]
-    padded = _pad(xs, -(-b // size) * size)
-    outs = [f(*_rows(padded, jnp.int32(i), size)) for i in range(0, b, size)]
-    return _join(outs, b)
-
-
-@functools.partial(jax.jit, static_argnums=1)
-def _pad(xs, rows: int):
-    return jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], rows - x.shape[0], 0)]), xs)
-
-
-@functools.partial(jax.jit, static_argnums=2)
-def _rows(xs, start, size: int):
-    return jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, start, size), xs)
-
-
-@functools.partial(jax.jit, static_argnums=1)
-def _join(parts, rows: int):
-    return jax.tree.map(lambda *y: jnp.concatenate(y)[:rows], *parts)
 
 
 @jax.jit
@@ -286,8 +261,8 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller | Family, chunk: i
         def one(s, c):
             ctrl = controller(s)
             hold = ctrl.actuation(c.cstate).hold if ctrl.actuation is not None else jnp.zeros_like(c.data.ctrl)
-            return arm.observe(primitives.rest(model_at(s, c.stats.steps), c.data, hold, REST_S, prim, desc.timestep,
-                                               s.phys.brake_damping))
+            return arm.observe(primitives.rest(model_at(s, c.stats.steps), c.data, hold, results.REST_S, prim,
+                                               desc.timestep, s.phys.brake_damping))
         return jax.vmap(one)(setup, carry)
 
     def fk(setup, q):
@@ -344,7 +319,8 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller | Family, chunk: i
         key = warm.store_key(desc, prim, family.ident, chunk, devices, events, obs)
         donate = dict(run_chunk=lambda a: _mask(a, 2), take_into=lambda a: _mask(a, 0), put=lambda a: _mask(a, 0))
         programs = {k: stored.stored(f, k, key, donate.get(k)) for k, f in programs.items()}
-    programs["fk"] = functools.partial(in_batches, programs["fk"], FK_BATCH)
+    fk_program = programs["fk"]
+    programs["fk"] = lambda setup, q: jnp.asarray(results.rowwise(fk_program, setup, q, rows=FK_BATCH))
     return Rollout(mesh, family, **programs)
 
 

@@ -114,7 +114,7 @@ def _run(cells: list[SweepConfig], controller, progress, first: int, saver: "Sav
             for b in range(0, block, width)]  # a device's rows past its last trial repeat it
     keys = lambda raw: jax.random.wrap_key_data(jnp.asarray(raw), impl=impl)
     cold = "run_chunk" not in loading
-    blocks = []
+    setups, targets, carries = [], [], []  # per block
     for i, r in enumerate(rows):
         at = lambda x: x[r.reshape(-1)]
         s = jax.tree.map(lambda x: jnp.asarray(at(x)), setup._replace(obs_key=None))
@@ -123,21 +123,22 @@ def _run(cells: list[SweepConfig], controller, progress, first: int, saver: "Sav
         if i == 0 and cold:  # XLA compiles the chunk program in the background while FK and the starts run
             warm.chunk_ahead(ro, s, q_start, key, width * ndev)
         # FK on one device, then shard: a trial's target pose does not depend on the device count
-        targets = ro.fk(s, jnp.asarray(at(draws.q_target)))
-        s, targets, q_start, key = rollout.shard((s, targets, q_start, key), ro.mesh)
-        blocks.append([s, targets, ro.start(s, q_start, key)])
+        s, goal, q_start, key = rollout.shard((s, ro.fk(s, jnp.asarray(at(draws.q_target))), q_start, key), ro.mesh)
+        setups.append(s)
+        targets.append(goal)
+        carries.append(ro.start(s, q_start, key))
+    block_of = lambda b: (setups[b], targets[b], carries[b])
     if cold:  # and this thread the loop's other programs while that compile goes on
-        warm.loop_ahead(ro, blocks[0], width * ndev)
+        warm.loop_ahead(ro, block_of(0), width * ndev)
     unblock = functools.partial(_unblock, ndev=ndev, block=block)
+    first_n = lambda tree: jax.tree.map(lambda x: x[:n], tree)
     real = np.arange(block * ndev) < n  # the rest pads the last block and never runs
-    host = Traces(n, h, block, blocks[0][2])
+    host = Traces(n, h, block, carries[0])
     ran = []  # primitives each batch's loop ran, per device (kept on device: no sync per batch)
     t0, lane_steps0 = 0, 0
     if saver is not None and saver.resumed is not None:
-        t0, carries, lane_steps0 = saver.resume([b[2] for b in blocks], host)
-        for b, c in zip(blocks, carries):
-            b[2] = c
-    finished = lambda: unblock([_finished(b[2].stats, b[0].budget) for b in blocks])
+        t0, carries, lane_steps0 = saver.resume(carries, host)
+    finished = lambda: unblock([rollout.finished(c.stats, s.budget) for s, c in zip(setups, carries)])
     # Summed on the host: a jax sum over the devices' counts is an all-reduce, and with as many CPU devices
     # as XLA's pool threads several in flight can take every thread while waiting for the other device
     # (XLA aborts the process after 40 s: the SIGABRT of issue 15).
@@ -149,33 +150,32 @@ def _run(cells: list[SweepConfig], controller, progress, first: int, saver: "Sav
         if fin.all():
             break
         if saver is not None and t > t0:
-            saver.maybe_save(t, [b[2] for b in blocks], host, lane_steps)
+            saver.maybe_save(t, carries, host, lane_steps)
         for idx in lane_batches(~fin.reshape(ndev, block), width):
             # an empty lane (idx = block) repeats the device's last trial, as a take from one block does
             which, j = np.divmod(np.minimum(idx, block - 1), width)
             used = np.unique(which)
             sel = lambda b, keep: rollout.shard(jnp.asarray(np.where(keep & (which == b), j, width).reshape(-1)),
                                                 ro.mesh)
-            lanes = ro.take(tuple(blocks[used[0]]), sel(used[0], True))
+            lanes = ro.take(block_of(used[0]), sel(used[0], True))
             for b in used[1:]:
-                lanes = ro.take_into(lanes, tuple(blocks[b]), sel(b, True))
+                lanes = ro.take_into(lanes, block_of(b), sel(b, True))
             lane_carry, trace, steps = ro.run_chunk(*lanes)
             for b in used:
-                blocks[b][2] = ro.put(blocks[b][2], sel(b, idx < block), lane_carry)
+                carries[b] = ro.put(carries[b], sel(b, idx < block), lane_carry)
             host.add(t, idx, trace)
             ran.append(steps)
     else:  # the horizon ran out (a trial can not outlast it: horizon() counts every primitive)
         if progress:
             progress(h, h, int(finished()[:n].sum()), n)
-    first_n = lambda tree: jax.tree.map(lambda x: x[:n], tree)
-    pose, target = unblock([b[2].pose for b in blocks])[:n], unblock([b[1] for b in blocks])[:n]
+    pose, target = first_n(unblock([c.pose for c in carries])), first_n(unblock(targets))
     final_dist = results.distances(pose, target)  # op by op: jitted, dq.dist rounds the errors otherwise
     # Under gravity a reached pose must hold: the arm left a while longer at the controller's holding torque.
-    rested = unblock([ro.rest(s, c) for s, _, c in blocks])[:n] if cfg.arm.gravity else None
+    rested = first_n(unblock([ro.rest(s, c) for s, c in zip(setups, carries)])) if cfg.arm.gravity else None
     after = results.rowwise(lambda at: _after(cfg.events, cfg.arm.n, at, pose.dtype), draws.event_at[:n])
-    summary = first_n(unblock([ro.summary(s, c.cstate) for s, _, c in blocks]))
+    summary = first_n(unblock([ro.summary(s, c.cstate) for s, c in zip(setups, carries)]))
     r = results.collect(first_n(draws._replace(key=None, obs_key=None)), target,
-                        first_n(unblock([b[2].stats for b in blocks])), pose, final_dist, host.fill(final_dist),
+                        first_n(unblock([c.stats for c in carries])), pose, final_dist, host.fill(final_dist),
                         summary, lane_steps(), after, rested)
     return results.split(r, sizes, horizons)
 
@@ -183,12 +183,6 @@ def _run(cells: list[SweepConfig], controller, progress, first: int, saver: "Sav
 def _raw(x) -> np.ndarray:
     """A host copy of an array (of typed PRNG keys: their key data)."""
     return np.asarray(jax.random.key_data(x) if jnp.issubdtype(x.dtype, jax.dtypes.prng_key) else x)
-
-
-def _finished(stats: rollout.Stats, budget) -> np.ndarray:
-    """``rollout.finished``, on the host."""
-    st = jax.tree.map(np.asarray, stats)
-    return st.held | st.nan | (st.control_steps >= np.asarray(budget))
 
 
 def _unblock(parts, ndev: int, block: int):

@@ -61,14 +61,14 @@ def chunk_ahead(ro, setup, q_start, keys, lanes: int) -> None:
 def loop_ahead(ro, block, lanes: int) -> None:
     """Compiles, here and now, the programs the chunk loop calls besides the chunk's and the first take
     (``take_into``, ``put``, and the controller's ``summary`` after the loop) for a block of the study's
-    trials, ``[setup, targets, carry]``: while the background thread compiles the chunk program, this
+    trials, ``(setup, targets, carry)``: while the background thread compiles the chunk program, this
     thread would otherwise only wait for it."""
     if not hasattr(ro.put, "ahead"):
         return
     setup, _, carry = block
     lane = _lanes(ro, lanes)
     idx = lane(jax.ShapeDtypeStruct((lanes,), jnp.int32))
-    ro.take_into.ahead(jax.tree.map(lane, tuple(block)), tuple(block), idx, background=False)
+    ro.take_into.ahead(jax.tree.map(lane, block), block, idx, background=False)
     ro.put.ahead(carry, idx, jax.tree.map(lane, carry), background=False)
     ro.summary.ahead(setup, carry.cstate, background=False)
 
