@@ -4,7 +4,7 @@
 seed: 0
 trials:
   n: 100
-  budget: 150                 # primitives, braked looks and exploration included
+  budget: 150                 # primitives (square waves), exploration included; the looks ride on each
   start_low_deg: [-180, -150, -150]
   start_high_deg: [180, 150, 150]
   target_low_deg: [-180, -150, -150]
@@ -18,12 +18,10 @@ primitive:
   brake_damping: 50.0
 controller:
   k: 4
-  initial_explore: 4          # n + 1 exploratory primitives, not 2·(n + 1): each costs a braked look as well
+  initial_explore: 4          # n + 1 exploratory primitives, not 2·(n + 1)
   memory: 256                 # room for every primitive of a trial
-  holding: learned            # a braked look after every moving primitive; probes of +probe·limit per joint
+  holding: learned            # after every primitive a look phase at the hold, and one per probed joint at +probe·limit
   probe: 0.1
-  reprobe: 0.4
-  hold_map: 6                 # after a move, the hold predicted from the 2n nearest moves' holds
 run:
   chunk: 10
   lanes: 16

@@ -1,13 +1,12 @@
 """One trial of a gravity study, primitive by primitive: the learned hold against MuJoCo's gravity torque.
 
-    python experiments/hold_trace.py --config configs/arms/ur5e.yaml --set primitive.brake_damping=500 \\
-        --primitives 80 --trial 0
+    python experiments/hold_trace.py --config configs/gravity_ur5e.yaml --primitives 80 --trial 0
 
 A diagnostic for the holding scheme (README, Gravity): it runs the study's first ``--trials`` trials
-with chunks of one primitive and prints, for trial ``--trial``, each primitive's kind (a braked look,
-an exploratory or a control move), the probe it is in, the distance to the target, the controller's
-hold minus the torque that holds the arm still at its pose (MuJoCo's inverse dynamics: an oracle the
-controller never sees) and the joints' travel. ``arm.gravity`` and ``controller.holding: learned``
+with chunks of one primitive and prints, for trial ``--trial``, each primitive's kind (a look: zero
+wave; an exploratory or a control move), the distance to the target before it, the controller's hold
+after it minus the torque that holds the arm still where it then is (MuJoCo's inverse dynamics: an
+oracle the controller never sees) and the joints' travel. ``arm.gravity`` and ``controller.holding: learned``
 are set for it; ``--set KEY=VALUE`` changes any other setting.
 """
 
@@ -51,22 +50,17 @@ def main(argv: list[str] | None = None) -> None:
     model = mujoco.MjModel.from_xml_string(arm.mjcf(cfg.arm))
     data = mujoco.MjData(model)
 
-    def gravity(q):
-        data.qpos[:], data.qvel[:], data.qacc[:] = q, 0, 0
-        mujoco.mj_inverse(model, data)
-        return data.qfrc_inverse.copy()
-
     i = args.trial
     np.set_printoptions(precision=2, suppress=True, linewidth=160)
     for t in range(args.primitives):
-        q = np.asarray(carry.data.qpos)[i]
-        error = np.asarray(carry.cstate.holding.hold)[i] - gravity(q)  # read before the step donates the carry
+        q = np.asarray(carry.data.qpos)[i]  # read before the step donates the carry
         carry, trace, _ = ro.run_chunk(setup, targets, carry)
         tau = np.asarray(trace.tau)[0, i]
+        after = np.asarray(carry.data.qpos)[i]
+        error = np.asarray(carry.cstate.holding.hold)[i] - arm.gravity_torque(model, data, after)
         kind = "look" if not tau.any() else "explore" if bool(np.asarray(carry.cstate.exploring)[i]) else "control"
-        print(f"{t:4d} {kind:8s} probe {int(np.asarray(carry.cstate.holding.probe)[i])} "
-              f"dist {float(np.asarray(trace.dist)[0, i]):.3f}  hold − gravity {error}  "
-              f"travel {np.asarray(trace.qpos)[0, i] - q}")
+        print(f"{t:4d} {kind:8s} dist {float(np.asarray(trace.dist)[0, i]):.3f}  hold − gravity {error}  "
+              f"travel {after - q}")
 
 
 if __name__ == "__main__":

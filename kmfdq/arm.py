@@ -213,6 +213,15 @@ def observe(data: mjx.Data) -> jax.Array:
     return dq.from_rt(r, data.site_xpos[0])
 
 
+def gravity_torque(model: mujoco.MjModel, data: mujoco.MjData, q) -> np.ndarray:
+    """The joint torques (n,) that hold the arm still at joint angles q: MuJoCo's inverse dynamics at
+    rest. An oracle for tests and diagnostics of the holding scheme; no model-free controller is given it.
+    Overwrites data's qpos, qvel and qacc."""
+    data.qpos[:], data.qvel[:], data.qacc[:] = q, 0, 0
+    mujoco.mj_inverse(model, data)
+    return data.qfrc_inverse.copy()
+
+
 def fk(model: mjx.Model, qpos) -> jax.Array:
     """Forward kinematics joint angles (n,) -> end-effector pose DQ (8,) by mjx.kinematics (harness only)."""
     dtype = model.body_pos.dtype

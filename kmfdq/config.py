@@ -28,16 +28,19 @@ CONTROLLERS = ("kmfdq", "broyden", "kmf_linear", "model_based")
 @dataclasses.dataclass(frozen=True)
 class Primitive:
     """The square-wave actuation primitive (eq. 18) and the settling brake after it; hashable, a jit
-    static argument of ``kmfdq.primitives.execute``."""
+    static argument of ``kmfdq.primitives.execute``. ``look``: the seconds of each braked look phase that
+    follows the brake for a controller that watches the arm settle (``holding: learned``)."""
 
     duration: float = 0.3
     brake: float = 0.1
     brake_damping: float = 50.0
+    look: float = 0.1
 
     def __post_init__(self):
         for name, zero_ok, what in (("duration", False, "a square-wave duration > 0 s"),
                                     ("brake", True, "a brake time ≥ 0 s"),
-                                    ("brake_damping", True, "a brake damping ≥ 0 N·m·s/rad")):
+                                    ("brake_damping", True, "a brake damping ≥ 0 N·m·s/rad"),
+                                    ("look", False, "a look phase > 0 s")):
             v = getattr(self, name)
             _check(finite(v) and (v > 0 or (zero_ok and v == 0)), name, f"{what}, got {v!r}")
             object.__setattr__(self, name, float(v))
@@ -79,19 +82,18 @@ class ControllerConfig:
     surprise_ratio: float = 2.0
     surprise_min: float = 0.005
     forget: str = "surprise"  # after a surprise, older entries are neighbours only when fresh ones run short; "none": never
-    holding: str = "none"  # "learned": a holding torque learned from the drift braked looks show (under gravity)
-    probe: float = 0.1  # the holding scheme's probe: ± this fraction of each joint's torque limit
-    reprobe: float = 0.4  # ... probe again once the pose is this far (DQdist) from where the last probe ended
-    hold_map: int | None = None  # ... after a move, the hold predicted from this many nearest moves' holds;
-                                 # None: 2n, 0: the hold kept until the look corrects it
+    holding: str = "none"  # "learned": a holding torque learned from the drift its look phases show (under gravity)
+    probe: float = 0.1  # the holding scheme's probe: + this fraction of each joint's torque limit
+    probes: int | None = None  # ... joints probed in each primitive's look (a drift-matrix column each); None: n
     regression: RegressionConfig = RegressionConfig()
 
     def for_joints(self, n: int) -> "ControllerConfig":
-        """These settings for an n-joint arm: k, initial_explore and hold_map filled in where left to the arm."""
+        """These settings for an n-joint arm: k, initial_explore and probes filled in where left to the arm."""
         k = n + 1 if self.k is None else self.k
         explore = 2 * (n + 1) if self.initial_explore is None else self.initial_explore
-        hold_map = 2 * n if self.hold_map is None else self.hold_map
-        return dataclasses.replace(self, k=k, initial_explore=explore, hold_map=hold_map)
+        probes = n if self.probes is None else self.probes
+        _check(probes <= n, "controller.probes", f"at most the arm's {n} joints, got {probes}")
+        return dataclasses.replace(self, k=k, initial_explore=explore, probes=probes)
 
     def validate(self, key: str) -> None:
         _check(self.k is None or self.k >= 1, f"{key}.k", "k ≥ 1 nearest neighbours, or null for n + 1")
@@ -117,9 +119,7 @@ class ControllerConfig:
         _check(self.forget in FORGET, f"{key}.forget", f"one of {list(FORGET)}, got {self.forget!r}")
         _check(self.holding in HOLDING, f"{key}.holding", f"one of {list(HOLDING)}, got {self.holding!r}")
         _check(0 < self.probe <= 1, f"{key}.probe", "a fraction of the torque limit in (0, 1]")
-        _check(self.reprobe > 0, f"{key}.reprobe", "a distance > 0")
-        _check(self.hold_map is None or self.hold_map >= 0, f"{key}.hold_map",
-               "a count of neighbours ≥ 0, or null for 2n")
+        _check(self.probes is None or self.probes >= 1, f"{key}.probes", "a count of joints ≥ 1, or null for n")
         self.regression.validate(f"{key}.regression")
 
 
@@ -443,7 +443,7 @@ traced into the controller, they moved trajectories at float32 round-off (README
 
 TRACED = ("controller.sigma", "controller.confirm", "controller.explore_scale", "controller.reexplore_count",
           "controller.reexplore_max", "controller.surprise_ratio", "controller.surprise_min", "controller.probe",
-          "controller.reprobe", "baselines.broyden.damping") + PHYSICS
+          "baselines.broyden.damping") + PHYSICS
 """The numeric settings the compiled programs take as per-trial values rather than constants: studies
 that differ only in them (and in ``trials`` and ``seed``, which never reach a program) share one compiled
 program, and a grid's cells share lane batches. Settings that shape arrays or step counts (k, memory,

@@ -9,6 +9,8 @@ state that is any pytree (optax's discipline: the harness never looks inside it)
 * ``summary(state) -> {name: per-trial scalar}``, reported by the harness, never interpreted
 * ``retarget(state) -> state``, called when a new target is given with the memory kept (polygon)
 * ``actuation(state) -> Actuation``, optional: the holding torque the primitive just decided adds
+* ``watch(state, settled, looks) -> state``, optional: the poses seen while the arm, braked, is left at the
+  hold after the primitive settled: one look phase at the hold, then one per probe (``Actuation.probe``)
 
 A :class:`Family` is a controller as a function of its numeric settings, given to the compiled programs
 as traced values (``kmfdq.registry.family`` makes the built-in ones).
@@ -18,8 +20,8 @@ sees only end-effector poses (unit dual quaternions), the target and its own sta
 imports the DQ algebra and the regression and nothing of the simulator — the import graph is the
 proof. ``kmfdq(cfg, n_joints, tau_max)`` builds KMF-DQ; ``kmf_linear`` is the same controller with
 an ordinary least-squares local model in place of DQLC/DQreg (the "why dual quaternions?" ablation).
-Under gravity (``holding: learned``) KMF-DQ also learns a holding torque from braked looks, still
-from poses alone, and tells the harness through ``actuation``.
+Under gravity (``holding: learned``) KMF-DQ also learns a holding torque from how the braked arm creeps
+after each primitive, still from poses alone, and tells the harness through ``actuation``.
 """
 
 from __future__ import annotations
@@ -49,26 +51,20 @@ class Memory(NamedTuple):
 
 class Actuation(NamedTuple):
     """What a primitive adds to its square wave (per-trial arrays): the torque is ``hold + eq. 18``
-    (``primitives.execute``)."""
+    (``primitives.execute``), and for a controller that ``watch``-es, the hold offsets of the probe look
+    phases after the brake."""
 
-    hold: Array  # (n,) holding torque, kept through the primitive
-    braked: Array  # () bool: zero wave, the brake on throughout (a braked look: the drift at this hold)
+    hold: Array  # (n,) holding torque, kept through the primitive and its look phases
+    probe: Array  # (P, n) added to the hold in each probe look phase (P = 0: a look at the hold only)
 
 
 class Holding(NamedTuple):
-    """The learned holding torque (``holding: learned``) and what it is learned from."""
+    """The learned holding torque (``holding: learned``) and the drift matrix it is corrected through."""
 
     hold: Array  # (n,) the holding torque
-    offset: Array  # (n,) the probe's offset on it for the primitive decided last
-    braked: Array  # () bool: the primitive decided last is a braked look
-    settle: Array  # () bool: a braked look is due (the arm moved since the last one)
-    probe: Array  # () int32: the joint (1…n) the next probe look offsets, 0: not probing
-    base: Array  # (6,) the drift of the braked look the probe started from
-    probes: Array  # (n, 6) the drift of each probe look
-    drift: Array  # (6, n) drift over a braked look per N·m of hold error (the last probe's)
-    ready: Array  # () bool: a probe has measured ``drift``
-    since: Array  # (8,) the pose the last probe ended at (probe again once this far from it)
-    holds: Array  # (M, n) the hold each stored move ran at (the memory's ring order)
+    drift: Array  # (6, n) creep over one look phase per N·m of hold error, a column per joint
+    measured: Array  # (n,) bool: the column has been probed
+    column: Array  # () int32: the first joint the next primitive's look probes
 
 
 class State(NamedTuple):
@@ -115,6 +111,7 @@ class Controller(NamedTuple, Generic[S]):
     retarget: Callable[[S], S] = _same  # a new target, memory kept
     explore_max: int = 0
     actuation: Callable[[S], Actuation] | None = None  # None: square waves alone
+    watch: Callable[[S, Array, Array], S] | None = None  # (state, settled (8,), looks (P + 1, 8)); None: no looks
 
 
 class Family(NamedTuple):
@@ -244,20 +241,6 @@ def linear_regression(desired, psi, a, tau_max) -> LocalFit:
     return LocalFit(tau, anticipated, dq.dist(desired, anticipated))
 
 
-def hold_at(memory: Memory, holds: Array, pose: Array, kh: int, fallback: Array, limit: Array,
-            ridge: float = 1e-2) -> Array:
-    """The hold (n,) at ``pose`` predicted from the kh stored moves nearest to it: an affine least-squares
-    fit of their holds on their start poses' tangent coordinates about ``pose``, ridged so that a direction
-    the neighbours do not span changes nothing; ``fallback`` until kh moves are stored."""
-    idx = nearest(memory, pose, kh)
-    t = tangent(dq.rel(pose, memory.start[idx]))  # (kh, 6)
-    h = holds[idx]  # (kh, n)
-    tc, hc = t - t.mean(0), h - h.mean(0)
-    slope = ridge_solve(tc.T @ tc, tc.T @ hc, ridge)  # (6, n)
-    pred = jnp.clip(h.mean(0) - t.mean(0) @ slope, -limit, limit)
-    return jnp.where(memory.count >= kh, pred, fallback)
-
-
 def limits(tau_max, n_joints: int) -> np.ndarray:
     """Per-joint torque limits (n,) from a number or a sequence of n."""
     return np.broadcast_to(np.asarray(tau_max, np.float64), (n_joints,))
@@ -272,7 +255,7 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
     :func:`dq_regression`); memory, exploration, sub-goals and the surprise rule stay the same.
     Exploratory torques are uniform in ±explore_scale·tau_max per joint: a joint's limit is sized
     to what it carries, so one fraction suits the base and the wrist of one arm alike.
-    With ``holding: learned`` the controller also learns a holding torque (:func:`_holding` below).
+    With ``holding: learned`` the controller also learns a holding torque (:func:`_watch` below).
     """
     cfg = cfg.for_joints(n_joints)
     m, k = cfg.memory, cfg.k
@@ -290,12 +273,9 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
             prim=jnp.zeros((m, n_joints), dtype),
             count=jnp.zeros((), jnp.int32),
         )
-        zeros = jnp.zeros((n_joints,), dtype)
-        no, i32 = jnp.zeros((), bool), lambda v: jnp.asarray(v, jnp.int32)
-        holding = Holding(hold=zeros, offset=zeros, braked=no, settle=~no, probe=i32(0), base=jnp.zeros((6,), dtype),
-                          probes=jnp.zeros((n_joints, 6), dtype), drift=jnp.zeros((6, n_joints), dtype),
-                          ready=no, since=pose,
-                          holds=jnp.zeros((m, n_joints), dtype)) if learned else None
+        holding = Holding(hold=jnp.zeros((n_joints,), dtype), drift=jnp.zeros((6, n_joints), dtype),
+                          measured=jnp.zeros((n_joints,), bool),
+                          column=jnp.zeros((), jnp.int32)) if learned else None
         return State(
             memory=memory,
             explore_left=jnp.asarray(cfg.initial_explore, jnp.int32),
@@ -310,16 +290,14 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
             holding=holding,
         )
 
+    def unready(state: State) -> Array:
+        """Under ``holding: learned``, no hold has been corrected yet: the first primitive only looks."""
+        return ~jnp.all(state.holding.measured) if learned else jnp.zeros((), bool)
+
     def decide(state: State, pose: Array, target: Array) -> tuple[Array, State, Decision]:
         """One step of Fig. 1: hold, explore, or regress the k nearest observations (eqs. 20–23)."""
         dtype = pose.dtype
         done, within, look = hold(state.done, state.within, pose, target, cfg.sigma, cfg.confirm)
-        if learned:  # a braked look after moving (and the probe looks it may start) comes first
-            hs = state.holding
-            probing = hs.probe > 0
-            busy = probing | hs.settle
-            done, within, look = (jnp.where(busy, state.done, done), jnp.where(busy, state.within, within),
-                                  look & ~busy)
         key, sub = jax.random.split(state.key)
         explore_tau = jax.random.uniform(sub, (n_joints,), dtype, -1, 1) * jnp.asarray(explore, dtype)
 
@@ -329,7 +307,7 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
         a = state.memory.prim[idx].T
         fit = fit_local(desired, state.memory.disp[idx], a, jnp.asarray(limit, dtype))  # eqs. 20–21
 
-        still = done | look | (busy if learned else False)
+        still = done | look | unready(state)
         exploring = (state.explore_left > 0) & ~still
         tau = jnp.where(still, 0, jnp.where(exploring, explore_tau, fit.tau)).astype(dtype)
         new = state._replace(
@@ -341,10 +319,6 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
             key=key,
             within=within,
         )
-        if learned:
-            j = jnp.arange(n_joints) == hs.probe - 1
-            new = new._replace(holding=hs._replace(
-                offset=jnp.where(probing & j, jnp.asarray(probe, dtype), 0).astype(dtype), braked=still))
         return tau, new, Decision(done=done, exploring=exploring)
 
     def record(state: State, pose_before: Array, tau: Array, pose_after: Array) -> State:
@@ -370,43 +344,34 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
         )
         if cfg.forget == "surprise":  # what the model was built on may be out of date: prefer what follows
             recorded = recorded._replace(fresh_from=jnp.where(surprised, mem.count, state.fresh_from))
-        if learned:
-            return _holding(state, recorded, tangent(achieved), pose_after)
         # A held (done) trial keeps its state frozen; a look teaches nothing.
-        frozen = state.done | looked(state.done, state.within)
+        frozen = state.done | looked(state.done, state.within) | unready(state)
         return jax.tree.map(lambda new, old: jnp.where(frozen, old, new), recorded, state)
 
-    def _holding(state: State, recorded: State, y: Array, pose_after: Array) -> State:
-        """The holding scheme's record. After a moving primitive the hold is predicted at the new pose
-        (:func:`hold_at`, from the holds the ``hold_map`` nearest moves ran at), and a braked look follows:
-        its drift y (6,) corrects the hold by the least-squares −drift⁺·y. When no drift matrix has been
-        measured yet, or the pose is ``reprobe`` from where it was, the look starts a probe instead: n more
-        braked looks, each at +probe on one joint, give the drift matrix by finite differences, then the
-        correction."""
+    def cols(state: State) -> Array:
+        """The joints (P,) the next primitive's look probes: ``probes`` of them in turn."""
+        return (state.holding.column + jnp.arange(cfg.probes)) % n_joints
+
+    def _watch(state: State, settled: Array, looks: Array) -> State:
+        """The holding scheme: after every primitive the braked arm is left at the hold for one look phase,
+        and for one more per probe at the hold plus ``probe``·limit on one joint. A hold error e creeps the
+        arm by y₀ ≈ D·e over the first (the brake makes the creep slow and linear in e); each probe phase's
+        creep minus y₀, over its offset, is a column of D, measured where the arm is now; and the hold is
+        corrected by the least-squares −D⁺·y₀. With ``probes`` = n the whole of D is fresh every primitive
+        (it changes quickly with the pose); with fewer, the columns are refreshed in turn."""
         hs = state.holding
-        dtype = y.dtype
+        dtype = settled.dtype
+        froms = jnp.concatenate([settled[None], looks[:-1]])
+        y = tangent(dq.rel(froms, looks))  # (P + 1, 6): each phase's creep
+        j = cols(state)
+        p = jnp.asarray(probe, dtype)
+        drift = hs.drift.at[:, j].set(((y[1:] - y[0]) / p[j][:, None]).T)
+        measured = hs.measured.at[j].set(True)
+        fix = jnp.where(jnp.all(measured), -lstsq(drift, y[0]), 0)
         lim = jnp.asarray(limit, dtype)
-        holds = hs.holds.at[state.memory.count % m].set(hs.hold)
-        hold_next = hs.hold
-        if cfg.hold_map:
-            hold_next = hold_at(recorded.memory, holds, pose_after, cfg.hold_map, hs.hold, lim)
-        moving = recorded._replace(holding=hs._replace(settle=jnp.ones((), bool), holds=holds, hold=hold_next))
-        probing = hs.probe > 0
-        start = ~probing & hs.settle & (~hs.ready | (dq.dist(pose_after, hs.since) > cfg.reprobe))
-        probes = jnp.where(probing, hs.probes.at[jnp.maximum(hs.probe - 1, 0)].set(y), hs.probes)
-        last = probing & (hs.probe == n_joints)
-        measured = ((probes - hs.base) / jnp.asarray(probe, dtype)[:, None]).T  # (6, n)
-        drift = jnp.where(last, measured, hs.drift)
-        fixed = ~(probing | start) | last  # a correction now: an ordinary look, or the probe's last
-        fix = jnp.where(fixed, -lstsq(drift, jnp.where(last, hs.base, y)), 0)
-        hold_ = jnp.clip(hs.hold + fix, -lim, lim)
-        looked_ = state._replace(holding=hs._replace(
-            hold=hold_, settle=last,  # after the probe's correction, one more braked look
-            probe=jnp.where(start, 1, jnp.where(last, 0, hs.probe + probing)),
-            base=jnp.where(start, y, hs.base), probes=probes, drift=drift, ready=hs.ready | last,
-            since=jnp.where(last, pose_after, hs.since)))
-        out = jax.tree.map(lambda b, mv: jnp.where(hs.braked, b, mv), looked_, moving)
-        return jax.tree.map(lambda new, old: jnp.where(state.done, old, new), out, state)
+        new = hs._replace(hold=jnp.clip(hs.hold + fix, -lim, lim), drift=drift, measured=measured,
+                          column=(hs.column + cfg.probes) % n_joints)
+        return state._replace(holding=jax.tree.map(lambda a, b: jnp.where(state.done, b, a), new, hs))
 
     def summary(state: State) -> dict[str, Array]:
         """The last control step's regression residual and the re-explorations granted."""
@@ -418,13 +383,16 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
                               within=jnp.zeros_like(state.within))
 
     def actuation(state: State) -> Actuation:
-        """The holding torque (with the probe's offset) and whether the primitive is a braked look."""
+        """The holding torque, and the probe offsets of the look phases after the primitive."""
         hs = state.holding
-        return Actuation(hs.hold + hs.offset, hs.braked)
+        j = cols(state)
+        offsets = jnp.zeros((cfg.probes, n_joints), hs.hold.dtype)
+        offsets = offsets.at[jnp.arange(cfg.probes), j].set(jnp.asarray(probe, hs.hold.dtype)[j])
+        return Actuation(hs.hold, offsets)
 
     return Controller(init, decide, record, summary, retarget,
                       explore_max=cfg.initial_explore + cfg.reexplore_max,
-                      actuation=actuation if learned else None)
+                      actuation=actuation if learned else None, watch=_watch if learned else None)
 
 
 def kmf_linear(cfg: ControllerConfig, n_joints: int, tau_max) -> Controller[State]:

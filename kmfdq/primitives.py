@@ -7,8 +7,8 @@ wave of eq. 18 from rest for ``Primitive.duration`` seconds and then lets the ar
 switched on for a fixed time.  One ``lax.scan`` runs both phases.
 
 Under gravity a controller may add an :class:`Actuation`: a holding torque kept through the whole
-primitive, and a braked look (zero wave, brake on throughout: the arm's drift at that hold, slowed to
-a measurable creep).
+primitive; ``look`` then leaves the braked arm at that hold (plus a probe's offset) a while longer, so
+that its creep, slowed by the brake to a few milliradians, shows the hold's error.
 """
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ def execute(model: mjx.Model, data: mjx.Data, tau, prim: Primitive, dt: float,
 
     dt must be the model's time step as a Python float (``Arm.timestep``); prim and dt are
     static (jit with static_argnames=("prim", "dt")).  With ``act`` the holding torque is added (the
-    sum clipped to the limit) and a braked look keeps the brake on throughout.
+    sum clipped to the limit).
     ``brake_damping`` (a traced value, say a trial's) replaces ``prim.brake_damping``.
     Returns the data after the brake, passed through mjx.forward so that its site poses belong to
     its final qpos (as reset's do), with the same dtypes as the input so that feeding it back to the
@@ -95,12 +95,8 @@ def execute(model: mjx.Model, data: mjx.Data, tau, prim: Primitive, dt: float,
 
     def step(d, x):
         f, brake = x
-        if act is None:
-            m = model.replace(dof_damping=jnp.where(brake, braked, normal))
-            ctrl = f * tau
-        else:
-            m = model.replace(dof_damping=jnp.where(brake | act.braked, braked, normal))
-            ctrl = jnp.clip(act.hold + jnp.where(act.braked, 0, f * tau), lo, hi)
+        m = model.replace(dof_damping=jnp.where(brake, braked, normal))
+        ctrl = f * tau if act is None else jnp.clip(act.hold + f * tau, lo, hi)
         d = d.replace(ctrl=ctrl.astype(d.ctrl.dtype))
         return _like(mjx.step(m, d), d), None
 
