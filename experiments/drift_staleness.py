@@ -1,0 +1,86 @@
+"""How fast the look phases' drift matrix goes stale as the arm moves (README, Gravity).
+
+    python experiments/drift_staleness.py --config configs/gravity_ur5e.yaml --poses 12
+
+A diagnostic in C MuJoCo, the poses read as the controller reads them (no compiled program, no
+controller): at random joint angles of the config's arm, under gravity with the brake on, it measures
+the drift matrix D as the learned scheme does (one look phase at the gravity torque, then one per joint
+at +probe·limit, each creep in the scheme's coordinates) and asks what a look's correction
+h ← h − D⁺·y does to a hold error when D was measured ``delta`` radians of joint travel away (a random
+direction). It prints, over the poses, the spectral radius and the 2-norm of the error's one-step map
+I − D(q)⁺·D(q + delta), in fractions of each joint's limit: below 1 a correction shrinks every error; the
+norm is the most it can grow one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+import numpy as np
+
+from kmfdq import cli
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--config", default="configs/gravity_ur5e.yaml", help="YAML study config (its arm, brake, look)")
+    ap.add_argument("--poses", type=int, default=12, help="random joint angles tried (default 12)")
+    ap.add_argument("--deltas", default="0,0.05,0.1,0.2", help="joint travel between measuring and using D (rad)")
+    ap.add_argument("--seed", type=int, default=1)
+    args = ap.parse_args(argv)
+    import mujoco
+
+    from kmfdq import arm, config, dq, regression
+
+    cfg = config.from_dict(config.SweepConfig, config.read(args.config))
+    desc = dataclasses.replace(cfg.arm, gravity=True)
+    m = mujoco.MjModel.from_xml_string(arm.mjcf(desc))
+    d = mujoco.MjData(m)
+    m.dof_damping[:] = cfg.primitive.brake_damping
+    lim = m.actuator_ctrlrange[:, 1].copy()
+    n = m.nu
+    steps = max(1, round(cfg.primitive.look / m.opt.timestep))
+
+    def creep(q, hold):
+        """The end effector's creep (6,) over one look phase in the coordinates the scheme corrects with:
+        ``regression.tangent`` of eq. 9's displacement, as ``controller._watch`` computes it."""
+        d.qpos[:], d.qvel[:] = q, 0
+        mujoco.mj_forward(m, d)
+        before = np.asarray(arm.observe(d))  # read now: d is stepped next
+        d.ctrl[:] = np.clip(hold, -lim, lim)
+        for _ in range(steps):
+            mujoco.mj_step(m, d)
+        mujoco.mj_forward(m, d)
+        return np.asarray(regression.tangent(dq.rel(before, arm.observe(d))), np.float64)
+
+    def drift(q):
+        g = arm.gravity_torque(m, d, q)
+        base = creep(q, g)
+        p = cfg.controller.probe * lim
+        return np.stack([(creep(q, g + p[j] * np.eye(n)[j]) - base) / p[j] for j in range(n)], 1)
+
+    rng = np.random.default_rng(args.seed)
+    bounds = cfg.trials.bounds(cfg.arm)  # the poses the study's targets are drawn from
+    lo, hi = np.radians(bounds["target_low_deg"]), np.radians(bounds["target_high_deg"])
+    s = np.diag(lim)
+    deltas = [float(x) for x in args.deltas.split(",")]
+    rows = {dl: [] for dl in deltas}
+    for _ in range(args.poses):
+        q = rng.uniform(lo, hi)
+        u = rng.uniform(-1, 1, n)
+        d0 = drift(q)
+        for dl in deltas:
+            d1 = drift(q + dl * u) if dl else d0
+            e = np.linalg.inv(s) @ (np.eye(n) - np.linalg.pinv(d0) @ d1) @ s
+            rows[dl].append((np.max(np.abs(np.linalg.eigvals(e))), np.linalg.norm(e, 2)))
+    print(f"{desc.preset or 'arm'}: brake {cfg.primitive.brake_damping:g} N·m·s/rad, look phases of "
+          f"{cfg.primitive.look:g} s, {args.poses} poses")
+    print("joint travel (rad) | spectral radius median (max) | one-step gain median (max)")
+    for dl, v in rows.items():
+        v = np.asarray(v)
+        print(f"{dl:18.2f} | {np.median(v[:, 0]):.2f} ({v[:, 0].max():.2f}) | {np.median(v[:, 1]):.2f} ({v[:, 1].max():.2f})")
+
+
+if __name__ == "__main__":
+    cli.run(main)
