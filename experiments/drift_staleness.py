@@ -1,6 +1,7 @@
 """How fast the look phases' drift matrix goes stale as the arm moves (README, Gravity).
 
     python experiments/drift_staleness.py --config configs/gravity_ur5e.yaml --poses 12
+    python experiments/drift_staleness.py --config configs/arms/panda.yaml --set primitive.brake_damping=500
 
 A diagnostic in C MuJoCo, the poses read as the controller reads them (no compiled program, no
 controller): at random joint angles of the config's arm, under gravity with the brake on, it measures
@@ -9,7 +10,10 @@ at +probe·limit, each creep in the scheme's coordinates) and asks what a look's
 h ← h − D⁺·y does to a hold error when D was measured ``delta`` radians of joint travel away (a random
 direction). It prints, over the poses, the spectral radius and the 2-norm of the error's one-step map
 I − D(q)⁺·D(q + delta), in fractions of each joint's limit: below 1 a correction shrinks every error; the
-norm is the most it can grow one.
+norm is the most it can grow one. It also prints what of the gravity torque a look cannot see: the part
+(I − D⁺·D)·G that a correction from a zero hold leaves, largest over the joints in fractions of their
+limits. On an arm of more than six joints D has a null space (the arm's self-motion, which leaves the
+end effector where it is), and a hold error in it is never corrected.
 """
 
 from __future__ import annotations
@@ -25,15 +29,19 @@ from kmfdq import cli
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default="configs/gravity_ur5e.yaml", help="YAML study config (its arm, brake, look)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="set a dotted config key")
     ap.add_argument("--poses", type=int, default=12, help="random joint angles tried (default 12)")
     ap.add_argument("--deltas", default="0,0.05,0.1,0.2", help="joint travel between measuring and using D (rad)")
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args(argv)
     import mujoco
 
-    from kmfdq import arm, config, dq, regression
+    from kmfdq import arm, config, dq, grid, regression
 
-    cfg = config.from_dict(config.SweepConfig, config.read(args.config))
+    overrides, axes = grid.parse_sets(args.set)
+    if axes:
+        ap.error("--set takes one value per key here")
+    cfg = config.from_dict(config.SweepConfig, grid.with_overrides(config.read(args.config), overrides))
     desc = dataclasses.replace(cfg.arm, gravity=True)
     m = mujoco.MjModel.from_xml_string(arm.mjcf(desc))
     d = mujoco.MjData(m)
@@ -66,10 +74,13 @@ def main(argv: list[str] | None = None) -> None:
     s = np.diag(lim)
     deltas = [float(x) for x in args.deltas.split(",")]
     rows = {dl: [] for dl in deltas}
+    unseen = []
     for _ in range(args.poses):
         q = rng.uniform(lo, hi)
         u = rng.uniform(-1, 1, n)
         d0 = drift(q)
+        g = arm.gravity_torque(m, d, q)
+        unseen.append(np.max(np.abs((np.eye(n) - np.linalg.pinv(d0) @ d0) @ g) / lim))
         for dl in deltas:
             d1 = drift(q + dl * u) if dl else d0
             e = np.linalg.inv(s) @ (np.eye(n) - np.linalg.pinv(d0) @ d1) @ s
@@ -80,6 +91,8 @@ def main(argv: list[str] | None = None) -> None:
     for dl, v in rows.items():
         v = np.asarray(v)
         print(f"{dl:18.2f} | {np.median(v[:, 0]):.2f} ({v[:, 0].max():.2f}) | {np.median(v[:, 1]):.2f} ({v[:, 1].max():.2f})")
+    print(f"gravity torque the looks cannot see, (I − D⁺D)·G over the limits: median {np.median(unseen):.2%} "
+          f"(max {np.max(unseen):.2%})")
 
 
 if __name__ == "__main__":
