@@ -10,7 +10,8 @@ state that is any pytree (optax's discipline: the harness never looks inside it)
 * ``retarget(state) -> state``, called when a new target is given with the memory kept (polygon)
 * ``actuation(state) -> Actuation``, optional: the holding torque the primitive just decided adds
 * ``watch(state, settled, looks) -> state``, optional: the poses seen while the arm, braked, is left at the
-  hold after the primitive settled: one look phase at the hold, then one per probe (``Actuation.probe``)
+  hold after the primitive settled: one look phase at the hold, then one per row of ``Actuation.probe``
+  and ``Actuation.brake`` (an offset on the hold, each joint's brake in multiples of the first phase's)
 
 A :class:`Family` is a controller as a function of its numeric settings, given to the compiled programs
 as traced values (``kmfdq.registry.family`` makes the built-in ones).
@@ -51,11 +52,12 @@ class Memory(NamedTuple):
 
 class Actuation(NamedTuple):
     """What a primitive adds to its square wave (per-trial arrays): the torque is ``hold + eq. 18``
-    (``primitives.execute``), and for a controller that ``watch``-es, the hold offsets of the probe look
-    phases after the brake."""
+    (``primitives.execute``), and for a controller that ``watch``-es, the offsets on the hold and the
+    brakes of the look phases after the first."""
 
     hold: Array  # (n,) holding torque, kept through the primitive and its look phases
-    probe: Array  # (P, n) added to the hold in each probe look phase (P = 0: a look at the hold only)
+    probe: Array  # (P, n) added to the hold in each look phase after the first (P = 0: a look at the hold only)
+    brake: Array  # (P, n) each joint's brake damping in those phases, in multiples of the first's
 
 
 class Holding(NamedTuple):
@@ -241,6 +243,14 @@ def linear_regression(desired, psi, a, tau_max) -> LocalFit:
     return LocalFit(tau, anticipated, dq.dist(desired, anticipated))
 
 
+def self_motion_brakes(n_joints: int) -> np.ndarray | None:
+    """The brake multipliers r (n,) of the holding scheme's extra look phase, from 1 to 2 and distinct, on
+    an arm of more than six joints (None up to six). There the drift matrix D (6, n) has a null space, the
+    arm's self-motion, and a hold error in it creeps nothing the camera sees; at joint j's brake scaled by
+    r_j the same error creeps by about D·diag(1/r)·e, which is not zero."""
+    return 1 + np.arange(n_joints) / (n_joints - 1) if n_joints > 6 else None
+
+
 def limits(tau_max, n_joints: int) -> np.ndarray:
     """Per-joint torque limits (n,) from a number or a sequence of n."""
     return np.broadcast_to(np.asarray(tau_max, np.float64), (n_joints,))
@@ -264,6 +274,8 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
     explore = cfg.explore_scale * limit
     learned = cfg.holding == "learned"
     probe = cfg.probe * limit
+    stiff = self_motion_brakes(n_joints)
+    redundant = stiff is not None
 
     def init(key: Array, pose: Array) -> State:
         dtype = pose.dtype
@@ -358,16 +370,23 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
         arm by y₀ ≈ D·e over the first (the brake makes the creep slow and linear in e); each probe phase's
         creep minus y₀, over its offset, is a column of D, measured where the arm is now; and the hold is
         corrected by the least-squares −D⁺·y₀. With ``probes`` = n the whole of D is fresh every primitive
-        (it changes quickly with the pose); with fewer, the columns are refreshed in turn."""
+        (it changes quickly with the pose); with fewer, the columns are refreshed in turn. On an arm of
+        more than six joints a last phase at the hold, joint j braked r_j times as hard, creeps by about
+        D·diag(1/r)·e (a braked joint turns at its torque over its damping), and the correction solves both
+        creeps together, which leaves no direction unseen."""
         hs = state.holding
         dtype = settled.dtype
         froms = jnp.concatenate([settled[None], looks[:-1]])
-        y = tangent(dq.rel(froms, looks))  # (P + 1, 6): each phase's creep
+        y = tangent(dq.rel(froms, looks))  # (P + 1, 6) each phase's creep, (P + 2, 6) on a redundant arm
         j = cols(state)
         p = jnp.asarray(probe, dtype)
-        drift = hs.drift.at[:, j].set(((y[1:] - y[0]) / p[j][:, None]).T)
+        drift = hs.drift.at[:, j].set(((y[1:cfg.probes + 1] - y[0]) / p[j][:, None]).T)
         measured = hs.measured.at[j].set(True)
-        fix = jnp.where(jnp.all(measured), -lstsq(drift, y[0]), 0)
+        if redundant:
+            a, b = jnp.concatenate([drift, drift / jnp.asarray(stiff, dtype)]), jnp.concatenate([y[0], y[-1]])
+        else:
+            a, b = drift, y[0]
+        fix = jnp.where(jnp.all(measured), -lstsq(a, b), 0)
         lim = jnp.asarray(limit, dtype)
         new = hs._replace(hold=jnp.clip(hs.hold + fix, -lim, lim), drift=drift, measured=measured,
                           column=(hs.column + cfg.probes) % n_joints)
@@ -383,12 +402,17 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
                               within=jnp.zeros_like(state.within))
 
     def actuation(state: State) -> Actuation:
-        """The holding torque, and the probe offsets of the look phases after the primitive."""
+        """The holding torque, and the probe offsets and brakes of the look phases after the primitive."""
         hs = state.holding
+        dtype = hs.hold.dtype
         j = cols(state)
-        offsets = jnp.zeros((cfg.probes, n_joints), hs.hold.dtype)
-        offsets = offsets.at[jnp.arange(cfg.probes), j].set(jnp.asarray(probe, hs.hold.dtype)[j])
-        return Actuation(hs.hold, offsets)
+        phases = cfg.probes + redundant
+        offsets = jnp.zeros((phases, n_joints), dtype)
+        offsets = offsets.at[jnp.arange(cfg.probes), j].set(jnp.asarray(probe, dtype)[j])
+        brakes = jnp.ones((phases, n_joints), dtype)
+        if redundant:
+            brakes = brakes.at[-1].set(jnp.asarray(stiff, dtype))
+        return Actuation(hs.hold, offsets, brakes)
 
     return Controller(init, decide, record, summary, retarget,
                       explore_max=cfg.initial_explore + cfg.reexplore_max,

@@ -110,7 +110,8 @@ def execute(model: mjx.Model, data: mjx.Data, tau, prim: Primitive, dt: float,
 def rest(model: mjx.Model, data: mjx.Data, hold, seconds: float, prim: Primitive, dt: float,
          brake_damping=None) -> mjx.Data:
     """The arm left ``seconds`` at the holding torque ``hold`` (n,) with the brake on: the settling
-    phase, continued (a reached pose must hold). Static seconds, prim and dt, as in :func:`execute`."""
+    phase, continued (a reached pose must hold). Static seconds, prim and dt, as in :func:`execute`;
+    ``brake_damping`` a number or one per joint (n,)."""
     lo, hi = model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1]
     brake = prim.brake_damping if brake_damping is None else brake_damping
     m = model.replace(dof_damping=jnp.full_like(model.dof_damping, brake))

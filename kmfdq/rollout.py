@@ -233,13 +233,15 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller | Family, chunk: i
         seen = look(s, pose, st.steps + 1)
         ok = jnp.all(jnp.isfinite(pose))
         recorded = ctrl.record(decided, c.seen, tau, seen)
-        if ctrl.watch is not None:  # the braked arm left at the hold, then at each probe's offset on it
-            def phase(d, h):
-                d = primitives.rest(model, d, h, prim.look, prim, desc.timestep, s.phys.brake_damping)
+        if ctrl.watch is not None:  # the braked arm left at the hold, then at each probe's offset and brake
+            def phase(d, x):
+                h, brake = x
+                d = primitives.rest(model, d, h, prim.look, prim, desc.timestep, s.phys.brake_damping * brake)
                 return d, arm.observe(d)
 
             holds = act.hold + jnp.concatenate([jnp.zeros_like(act.probe[:1]), act.probe])
-            data, poses = jax.lax.scan(phase, data, holds)
+            brakes = jnp.concatenate([jnp.ones_like(act.brake[:1]), act.brake])
+            data, poses = jax.lax.scan(phase, data, (holds, brakes))
             keys = jax.random.split(jax.random.fold_in(s.obs_key, st.steps + 1), poses.shape[0])
             seens = jax.vmap(lambda p, k: camera.seen(obs, p, k))(poses, keys)
             recorded = ctrl.watch(recorded, seen, seens)

@@ -53,8 +53,8 @@ def test_the_gravity_torque_holds_the_arm_and_no_torque_lets_it_sag(model, execu
     assert np.all(np.abs(g[:, 2]) > 1.0) and np.allclose(g[:, :2], 0, atol=1e-9)  # only joint 3 carries load
     dtype = ambient_dtype()
     zero, none = jnp.zeros((4, 3), dtype), jnp.zeros((4, 0, 3), dtype)
-    start, sag, _ = execute(jnp.asarray(q, dtype), zero, primitives.Actuation(zero, none))
-    held = execute(jnp.asarray(q, dtype), zero, primitives.Actuation(jnp.asarray(g, dtype), none))[1]
+    start, sag, _ = execute(jnp.asarray(q, dtype), zero, primitives.Actuation(zero, none, none))
+    held = execute(jnp.asarray(q, dtype), zero, primitives.Actuation(jnp.asarray(g, dtype), none, none))[1]
     assert np.max(np.asarray(dq.dist(held, start))) < 1e-4
     assert np.min(np.asarray(dq.dist(sag, start))) > 0.05
 
@@ -68,6 +68,21 @@ def test_the_gravity_torque_holds_the_arm_and_no_torque_lets_it_sag(model, execu
     assert np.all(creep > 1e-3) and np.all(creep < 0.1 * np.asarray(dq.dist(sag, start)))  # the brake slows it
 
 
+def test_a_look_phase_brakes_each_joint_by_its_own_factor(model):
+    """``primitives.rest`` with one brake damping per joint (the scaled-brake look of a redundant arm):
+    with joint 3's brake doubled, joint 3 (which carries the load) creeps about half as far at a zero
+    hold, the heavily braked creep being its torque over its damping."""
+    dtype = ambient_dtype()
+    q = jnp.asarray(np.random.default_rng(1).uniform(-1.5, 1.5, (4, 3)), dtype)
+    rest = jax.jit(jax.vmap(lambda q, b: primitives.rest(model, arm.reset(model, q), jnp.zeros(3, dtype), PRIM.look,
+                                                         PRIM, PAPER.timestep, PRIM.brake_damping * b).qpos,
+                            (0, None)))
+    one = np.asarray(rest(q, jnp.ones(3, dtype)) - q)[:, 2]
+    stiff = np.asarray(rest(q, jnp.asarray([1.0, 1.0, 2.0], dtype)) - q)[:, 2]
+    assert np.all(np.abs(one) > 1e-3)
+    np.testing.assert_allclose(stiff / one, 0.5, atol=0.05)
+
+
 def moved(pose, y):
     """The pose whose displacement from ``pose`` (``dq.rel``, in tangent coordinates: rotation in the body
     frame, translation in the world's) is y (6,)."""
@@ -75,7 +90,7 @@ def moved(pose, y):
 
 
 def linear_world(n, seed):
-    """A world in which a look phase creeps the arm by D·(hold − G) and a primitive moves it by y (6,) of
+    """A world in which a look phase creeps the arm by D·diag(1/brake)·(hold − G) and a primitive moves it by y (6,) of
     its torque (a fixed linear map), and the controller that lives in it."""
     dtype = ambient_dtype()
     rng = np.random.default_rng(seed)
@@ -90,8 +105,9 @@ def linear_world(n, seed):
         settled = moved(pose, wave @ tau)
         state = ctrl.record(state, pose, tau, settled)
         looks, at = [], settled
-        for h in jnp.concatenate([act.hold[None], act.hold + act.probe]):
-            at = moved(at, d_true @ (h - g))
+        brakes = jnp.concatenate([jnp.ones_like(act.brake[:1]), act.brake])
+        for h, brake in zip(jnp.concatenate([act.hold[None], act.hold + act.probe]), brakes):
+            at = moved(at, (d_true / brake) @ (h - g))  # a braked joint turns at its torque over its damping
             looks.append(at)
         state = ctrl.watch(state, settled, jnp.stack(looks))
         return tau, state, at, decision
@@ -101,22 +117,26 @@ def linear_world(n, seed):
     return d_true, g, step, pose, target
 
 
-@pytest.mark.parametrize("probes", [None, 1])
-def test_the_looks_measure_the_drift_matrix_and_find_the_hold_in_a_linear_world(probes):
-    """In a linear world (look phases creep by D·(hold − G)): the first primitives only look, one per
-    ``probes`` columns of D (n / probes of them, not stored as observations); once every column is
-    measured the hold is G and the drift matrix D (any D of full rank), and the controller moves, the
-    hold staying G and the columns probed in turn."""
-    n = 3
+@pytest.mark.parametrize("n, probes", [(3, None), (3, 1), (7, None)])
+def test_the_looks_measure_the_drift_matrix_and_find_the_hold_in_a_linear_world(n, probes):
+    """In a linear world (look phases creep by D·diag(1/brake)·(hold − G)): the first primitives only
+    look, one per ``probes`` columns of D (n / probes of them, not stored as observations); once every
+    column is measured the hold is G and the drift matrix D (any D of full rank), and the controller
+    moves, the hold staying G and the columns probed in turn. With seven joints D (6, 7) has a null
+    space that no look at one brake sees: the last look phase, at a brake scaled per joint, finds G's
+    component in it too."""
     cfg = dataclasses.replace(ControllerConfig(), holding="learned", initial_explore=4, probes=probes)
     ctrl = kmfdq(cfg, n, 10.0)
     d_true, g, step, pose, target = linear_world(n, 1)
     state = ctrl.init(jax.random.key(0), pose)
     per = probes or n
+    extra = int(n > 6)
     for i in range(n // per):
         assert not bool(jnp.all(state.holding.measured))
         act = ctrl.actuation(state)
-        assert act.probe.shape == (per, n) and np.count_nonzero(np.asarray(act.probe)) == per
+        assert act.probe.shape == act.brake.shape == (per + extra, n)
+        assert np.count_nonzero(np.asarray(act.probe)) == per
+        assert np.count_nonzero(np.asarray(act.brake) != 1) == extra * (n - 1)  # r_1 = 1, the rest distinct
         tau, state, pose, decision = step(ctrl, state, pose, target)
         assert np.all(np.asarray(tau) == 0) and not bool(decision.exploring) and int(state.memory.count) == 0
     assert bool(jnp.all(state.holding.measured))
