@@ -13,7 +13,10 @@ I − D(q)⁺·D(q + delta), in fractions of each joint's limit: below 1 a corre
 norm is the most it can grow one. It also prints what of the gravity torque a look cannot see: the part
 (I − D⁺·D)·G that a correction from a zero hold leaves, largest over the joints in fractions of their
 limits. On an arm of more than six joints D has a null space (the arm's self-motion, which leaves the
-end effector where it is), and a hold error in it is never corrected.
+end effector where it is), and a hold error in it is never corrected by the looks at one brake. There it
+also prints the hold error that three of the scheme's corrections at one pose leave, starting from a
+zero hold, with and without the look phase at the brake scaled per joint
+(``controller.self_motion_brakes``).
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     import mujoco
 
-    from kmfdq import arm, config, dq, grid, regression
+    from kmfdq import arm, config, controller, dq, grid, regression
 
     overrides, axes = grid.parse_sets(args.set)
     if axes:
@@ -45,14 +48,15 @@ def main(argv: list[str] | None = None) -> None:
     desc = dataclasses.replace(cfg.arm, gravity=True)
     m = mujoco.MjModel.from_xml_string(arm.mjcf(desc))
     d = mujoco.MjData(m)
-    m.dof_damping[:] = cfg.primitive.brake_damping
     lim = m.actuator_ctrlrange[:, 1].copy()
     n = m.nu
     steps = max(1, round(cfg.primitive.look / m.opt.timestep))
 
-    def creep(q, hold):
-        """The end effector's creep (6,) over one look phase in the coordinates the scheme corrects with:
-        ``regression.tangent`` of eq. 9's displacement, as ``controller._watch`` computes it."""
+    def creep(q, hold, brake=1.0):
+        """The end effector's creep (6,) over one look phase, each joint's brake ``brake`` times the config's,
+        in the coordinates the scheme corrects with: ``regression.tangent`` of eq. 9's displacement, as
+        ``controller._watch`` computes it."""
+        m.dof_damping[:] = cfg.primitive.brake_damping * np.asarray(brake)
         d.qpos[:], d.qvel[:] = q, 0
         mujoco.mj_forward(m, d)
         before = np.asarray(arm.observe(d))  # read now: d is stepped next
@@ -62,11 +66,24 @@ def main(argv: list[str] | None = None) -> None:
         mujoco.mj_forward(m, d)
         return np.asarray(regression.tangent(dq.rel(before, arm.observe(d))), np.float64)
 
-    def drift(q):
-        g = arm.gravity_torque(m, d, q)
-        base = creep(q, g)
+    def drift(q, hold=None):
+        """D (6, n) at q as the scheme measures it, by probes on ``hold`` (None: the gravity torque)."""
+        h = arm.gravity_torque(m, d, q) if hold is None else hold
+        base = creep(q, h)
         p = cfg.controller.probe * lim
-        return np.stack([(creep(q, g + p[j] * np.eye(n)[j]) - base) / p[j] for j in range(n)], 1)
+        return np.stack([(creep(q, h + p[j] * np.eye(n)[j]) - base) / p[j] for j in range(n)], 1)
+
+    r = controller.self_motion_brakes(n)
+
+    def corrected(q, g, scaled: bool, times: int = 3) -> float:
+        """The hold error left by ``times`` of the scheme's corrections at q from a zero hold, largest over
+        the joints in fractions of their limits; ``scaled``: with the look phase at the brakes r."""
+        h = np.zeros(n)
+        for _ in range(times):
+            dm, y0 = drift(q, h), creep(q, h)
+            a, b = (np.vstack([dm, dm / r]), np.concatenate([y0, creep(q, h, r)])) if scaled else (dm, y0)
+            h = h - np.linalg.lstsq(a, b, rcond=None)[0]
+        return float(np.max(np.abs(h - g) / lim))
 
     rng = np.random.default_rng(args.seed)
     bounds = cfg.trials.bounds(cfg.arm)  # the poses the study's targets are drawn from
@@ -74,13 +91,15 @@ def main(argv: list[str] | None = None) -> None:
     s = np.diag(lim)
     deltas = [float(x) for x in args.deltas.split(",")]
     rows = {dl: [] for dl in deltas}
-    unseen = []
+    unseen, left = [], []
     for _ in range(args.poses):
         q = rng.uniform(lo, hi)
         u = rng.uniform(-1, 1, n)
         d0 = drift(q)
         g = arm.gravity_torque(m, d, q)
         unseen.append(np.max(np.abs((np.eye(n) - np.linalg.pinv(d0) @ d0) @ g) / lim))
+        if r is not None:
+            left.append((corrected(q, g, False), corrected(q, g, True)))
         for dl in deltas:
             d1 = drift(q + dl * u) if dl else d0
             e = np.linalg.inv(s) @ (np.eye(n) - np.linalg.pinv(d0) @ d1) @ s
@@ -93,6 +112,11 @@ def main(argv: list[str] | None = None) -> None:
         print(f"{dl:18.2f} | {np.median(v[:, 0]):.2f} ({v[:, 0].max():.2f}) | {np.median(v[:, 1]):.2f} ({v[:, 1].max():.2f})")
     print(f"gravity torque the looks cannot see, (I − D⁺D)·G over the limits: median {np.median(unseen):.2%} "
           f"(max {np.max(unseen):.2%})")
+    if left:
+        v = np.asarray(left)
+        print(f"hold error after three corrections from zero at one pose, over the limits: one brake "
+              f"{np.median(v[:, 0]):.2%} ({v[:, 0].max():.2%}), with the scaled brake {np.median(v[:, 1]):.2%} "
+              f"({v[:, 1].max():.2%}), median (max)")
 
 
 if __name__ == "__main__":
