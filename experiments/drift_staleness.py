@@ -66,12 +66,11 @@ def main(argv: list[str] | None = None) -> None:
         mujoco.mj_forward(m, d)
         return np.asarray(regression.tangent(dq.rel(before, arm.observe(d))), np.float64)
 
-    def drift(q, hold=None):
-        """D (6, n) at q as the scheme measures it, by probes on ``hold`` (None: the gravity torque)."""
-        h = arm.gravity_torque(m, d, q) if hold is None else hold
-        base = creep(q, h)
+    def drift(q, hold):
+        """D (6, n) at q as the scheme measures it, by probes on ``hold``, and the creep at the hold (6,)."""
+        base = creep(q, hold)
         p = cfg.controller.probe * lim
-        return np.stack([(creep(q, h + p[j] * np.eye(n)[j]) - base) / p[j] for j in range(n)], 1)
+        return np.stack([(creep(q, hold + p[j] * np.eye(n)[j]) - base) / p[j] for j in range(n)], 1), base
 
     r = controller.self_motion_brakes(n)
 
@@ -80,7 +79,7 @@ def main(argv: list[str] | None = None) -> None:
         the joints in fractions of their limits; ``scaled``: with the look phase at the brakes r."""
         h = np.zeros(n)
         for _ in range(times):
-            dm, y0 = drift(q, h), creep(q, h)
+            dm, y0 = drift(q, h)
             a, b = (np.vstack([dm, dm / r]), np.concatenate([y0, creep(q, h, r)])) if scaled else (dm, y0)
             h = h - np.linalg.lstsq(a, b, rcond=None)[0]
         return float(np.max(np.abs(h - g) / lim))
@@ -95,13 +94,13 @@ def main(argv: list[str] | None = None) -> None:
     for _ in range(args.poses):
         q = rng.uniform(lo, hi)
         u = rng.uniform(-1, 1, n)
-        d0 = drift(q)
         g = arm.gravity_torque(m, d, q)
+        d0, _ = drift(q, g)
         unseen.append(np.max(np.abs((np.eye(n) - np.linalg.pinv(d0) @ d0) @ g) / lim))
         if r is not None:
             left.append((corrected(q, g, False), corrected(q, g, True)))
         for dl in deltas:
-            d1 = drift(q + dl * u) if dl else d0
+            d1 = drift(q + dl * u, arm.gravity_torque(m, d, q + dl * u))[0] if dl else d0
             e = np.linalg.inv(s) @ (np.eye(n) - np.linalg.pinv(d0) @ d1) @ s
             rows[dl].append((np.max(np.abs(np.linalg.eigvals(e))), np.linalg.norm(e, 2)))
     print(f"{desc.preset or 'arm'}: brake {cfg.primitive.brake_damping:g} N·m·s/rad, look phases of "

@@ -276,6 +276,9 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
     probe = cfg.probe * limit
     stiff = self_motion_brakes(n_joints)
     redundant = stiff is not None
+    brakes = np.ones((cfg.probes + redundant, n_joints))  # each look phase after the first, per joint
+    if redundant:
+        brakes[-1] = stiff
 
     def init(key: Array, pose: Array) -> State:
         dtype = pose.dtype
@@ -406,13 +409,9 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
         hs = state.holding
         dtype = hs.hold.dtype
         j = cols(state)
-        phases = cfg.probes + redundant
-        offsets = jnp.zeros((phases, n_joints), dtype)
+        offsets = jnp.zeros(brakes.shape, dtype)
         offsets = offsets.at[jnp.arange(cfg.probes), j].set(jnp.asarray(probe, dtype)[j])
-        brakes = jnp.ones((phases, n_joints), dtype)
-        if redundant:
-            brakes = brakes.at[-1].set(jnp.asarray(stiff, dtype))
-        return Actuation(hs.hold, offsets, brakes)
+        return Actuation(hs.hold, offsets, jnp.asarray(brakes, dtype))
 
     return Controller(init, decide, record, summary, retarget,
                       explore_max=cfg.initial_explore + cfg.reexplore_max,
