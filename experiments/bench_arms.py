@@ -17,7 +17,8 @@ import sys
 import time
 from pathlib import Path
 
-from kmfdq import cli, host_devices
+from kmfdq.cli import common as cli
+from kmfdq._runtime import xla_flags
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -33,7 +34,9 @@ def main() -> None:
     args = ap.parse_args()
     args.out = cli.out_file(args.out)  # a bad --out stops before any work
 
-    from kmfdq import compile_cache, config, sweep
+    from kmfdq._runtime import compile_cache
+    from kmfdq import config
+    from kmfdq.harness import sweep
 
     compile_cache.enable()
     cfgs = {}
@@ -66,5 +69,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    host_devices.apply(sys.argv)
+    xla_flags.apply(sys.argv)
     cli.run(main)

@@ -16,14 +16,16 @@ import tempfile
 import time
 from pathlib import Path
 
-from kmfdq import cli, host_devices
+from kmfdq.cli import common as cli
+from kmfdq._runtime import xla_flags
 
 
 def main() -> None:
     args = cli.bench_parser(__doc__, "configs/robustness.yaml", reps=3).parse_args()
     args.out = cli.out_file(args.out)
 
-    from kmfdq import compile_cache, study
+    from kmfdq._runtime import compile_cache
+    from kmfdq.studies import study
 
     compile_cache.enable()
     base = study.load(args.config)
@@ -48,5 +50,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    host_devices.apply(sys.argv)
+    xla_flags.apply(sys.argv)
     cli.run(main)

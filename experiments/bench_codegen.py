@@ -19,7 +19,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from kmfdq import cli
+from kmfdq.cli import common as cli
 
 ROOT = Path(__file__).resolve().parents[1]
 OFF = "--xla_cpu_use_fusion_emitters=false"
@@ -32,13 +32,13 @@ VARIANTS = {
 CHILD = """
 import json, sys, time
 import jax, jax.numpy as jnp, numpy as np
-from kmfdq import arm, robot, primitives as P
+from kmfdq.sim import mjx_arm, arm, primitives as P
 out = {}
 for name in sys.argv[1].split(","):
-    a = robot.Arm(preset=name)
-    _, m = arm.build(a)
+    a = arm.Arm(preset=name)
+    _, m = mjx_arm.build(a)
     dt = m.body_pos.dtype
-    ex = jax.jit(lambda q, t, m=m, a=a: P.execute(m, arm.reset(m, q), t, P.Primitive(), a.timestep).qpos)
+    ex = jax.jit(lambda q, t, m=m, a=a: P.execute(m, mjx_arm.reset(m, q), t, P.Primitive(), a.timestep).qpos)
     q = jnp.asarray(np.random.default_rng(0).uniform(-1, 1, a.n), dt)
     tau = jnp.asarray(0.3 * np.asarray(a.torque_limit), dt)
     t = time.perf_counter(); qpos = jax.block_until_ready(ex(q, tau)); compile_s = time.perf_counter() - t

@@ -18,7 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from kmfdq import cli
+from kmfdq.cli import common as cli
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -1,4 +1,4 @@
-"""Throughput of kmfdq.dq's mul, sclerp and dist on a batch of dual quaternions vs pytransform3d.
+"""Throughput of kmfdq.algebra.dq's mul, sclerp and dist on a batch of dual quaternions vs pytransform3d.
 
 Ours: one jitted call on the whole (n, 8) batch, float32 and float64 (float64 through
 ``jax.enable_x64`` in-process). pytransform3d: its batched numpy functions, float64 —
@@ -27,7 +27,8 @@ import jax.numpy as jnp  # noqa: E402
 import pytransform3d.batch_rotations as pbr  # noqa: E402
 import pytransform3d.trajectories as ptr  # noqa: E402
 
-from kmfdq import cli, dq  # noqa: E402
+from kmfdq.cli import common as cli  # noqa: E402
+from kmfdq.algebra import dq
 
 
 def random_poses(rng: np.random.Generator, n: int) -> np.ndarray:

@@ -14,14 +14,17 @@ from __future__ import annotations
 import sys
 import time
 
-from kmfdq import cli, host_devices
+from kmfdq.cli import common as cli
+from kmfdq._runtime import xla_flags
 
 
 def main() -> None:
     args = cli.bench_parser(__doc__, "configs/adaptation.yaml", reps=3).parse_args()
     args.out = cli.out_file(args.out)
 
-    from kmfdq import compile_cache, config, study
+    from kmfdq._runtime import compile_cache
+    from kmfdq import config
+    from kmfdq.studies import study
 
     compile_cache.enable()
     cfg = study.load(args.config, config.AdaptationConfig)
@@ -47,5 +50,5 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    host_devices.apply(sys.argv)
+    xla_flags.apply(sys.argv)
     cli.run(main)

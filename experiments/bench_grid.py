@@ -28,7 +28,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from kmfdq import cli, config, grid, rundir  # noqa: E402  (no JAX work in this process)
+from kmfdq.cli import common as cli  # noqa: E402  (no JAX work in this process)
+from kmfdq import config
+from kmfdq.studies import grids
+from kmfdq.output import rundir
 
 SKIP = {"lane_steps"}  # the grid's rollout counts the lane-steps of all its cells together
 
@@ -47,7 +50,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--out", default=None, help="write the figures as JSON here")
     args = ap.parse_args(argv)
     out_path = cli.out_file(args.out)  # a bad --out stops before any work
-    cells = grid.cells(config.read(args.config))
+    cells = grids.cells(config.read(args.config))
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(tmp / "cache")}
@@ -58,7 +61,7 @@ def main(argv: list[str] | None = None) -> dict:
         warm_s = command(paths[0], tmp / "warm", env)  # fills the cache with every program the study uses
         grid_s = command(Path(args.config), tmp / "grid", env)
         cell_s = [command(p, tmp / f"c{i}", env) for i, p in enumerate(paths)]
-        rows = json.loads((tmp / "grid" / "grid.json").read_text())
+        rows = json.loads((tmp / "grid" / "grids.json").read_text())
         rollouts = {tuple(r["metrics"]["provenance"]["rollout"]) for r in rows.values()}
         equal = []
         for i, cell in enumerate(cells):

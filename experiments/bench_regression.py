@@ -1,4 +1,4 @@
-"""Benchmark ``kmfdq.regression.dqreg`` against scipy SLSQP (eqs. 16–17, 23).
+"""Benchmark ``kmfdq.algebra.regression.dqreg`` against scipy SLSQP (eqs. 16–17, 23).
 
 1,000 random regression problems like the controller's (k = 4 observed displacements with rotations
 ≤ 0.1 rad and translations ≤ 5 cm; targets reachable, nearly reachable or not in the span at all) are
@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kmfdq import cli
+from kmfdq.cli import common as cli
 
 # ---------------------------------------------------------------------------------------------
 # A float64 numpy reference, written independently of kmfdq (same conventions: quaternions
@@ -295,7 +295,7 @@ def _time(fn, args, repeats):
 def _screw_guess_residual(q_d, Q):
     """Initial residual of the same ridge least squares in dq.log's screw coordinates (ω/2, u/2)."""
     import jax.numpy as jnp
-    from kmfdq import dq
+    from kmfdq.algebra import dq
 
     def tan(x):
         lg = dq.log(dq.canonical(jnp.asarray(x)))
@@ -318,7 +318,7 @@ def run_dtype(x64, q_d, Q, kind, A, tau, ref_free, ref_bounded, n_bounded_ref, r
     import jax
     import jax.numpy as jnp
 
-    from kmfdq.regression import dqreg
+    from kmfdq.algebra.regression import dqreg
 
     with jax.enable_x64(x64):
         dtype = jnp.zeros(()).dtype
@@ -385,7 +385,7 @@ def main(argv=None):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     import jax
 
-    from kmfdq import compile_cache
+    from kmfdq._runtime import compile_cache
 
     compile_cache.enable()
     q_d, Q, kind, _ = make_problems(args.seed, args.n)

@@ -7,7 +7,7 @@ random starts (|tau_j| up to each joint's limit); MJX is a jitted, vmapped lax.s
 --repeats, interleaved with the native runs), native is mujoco.rollout with 2 threads on the same
 time step, controls and step count.  ``mjx+flags`` also disables constraint/sensor/warm-start work
 (irrelevant here: the arm has no constraints, so mjx.forward skips the solver either way).
-``execute`` is kmfdq.primitives.execute (wave + damping brake) vmapped.  Env-steps per CPU-second
+``execute`` is kmfdq.sim.primitives.execute (wave + damping brake) vmapped.  Env-steps per CPU-second
 (process CPU time, all threads) are printed too: steadier than wall time on a shared machine, and
 they show that XLA runs the MJX batch on about one core while the rollout uses two.
 
@@ -30,20 +30,21 @@ import sys
 import time
 
 
-from kmfdq import cli, host_devices  # noqa: E402
+from kmfdq.cli import common as cli  # noqa: E402
+from kmfdq._runtime import xla_flags
 
-host_devices.apply(sys.argv, default=1)  # before jax starts: XLA fixes the CPU device count then
+xla_flags.apply(sys.argv, default=1)  # before jax starts: XLA fixes the CPU device count then
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from jax.sharding import Mesh, NamedSharding, PartitionSpec  # noqa: E402
-from kmfdq.sim import mjx  # noqa: E402
+from kmfdq.sim.engine import mjx  # noqa: E402
 from mujoco import rollout as mj_rollout  # noqa: E402
 
-from kmfdq import arm, robot  # noqa: E402
-from kmfdq import primitives as P  # noqa: E402
+from kmfdq.sim import mjx_arm, arm  # noqa: E402
+from kmfdq.sim import primitives as P  # noqa: E402
 from kmfdq.config import to_dict  # noqa: E402
 
 TORQUE_MAX = 10.0  # the paper arm's limit: the time-step study's scale
@@ -66,7 +67,7 @@ def mjx_rollout_fn(model, factor):
         def body(d, f):
             return mjx.step(model, d.replace(ctrl=f * tau)), None
 
-        data, _ = jax.lax.scan(body, arm.reset(model, q0), factor)
+        data, _ = jax.lax.scan(body, mjx_arm.reset(model, q0), factor)
         return data.qpos
 
     return jax.jit(jax.vmap(one))
@@ -76,7 +77,7 @@ def mjx_execute_fn(model, prim, dt):
     """Jitted (q0, tau) -> final qpos of primitives.execute (wave + brake), vmapped."""
 
     def one(q0, tau):
-        return P.execute(model, arm.reset(model, q0), tau, prim, dt).qpos
+        return P.execute(model, mjx_arm.reset(model, q0), tau, prim, dt).qpos
 
     return jax.jit(jax.vmap(one))
 
@@ -102,13 +103,13 @@ def timed(fn):
 
 def no_while_in_step(model):
     """True when one mjx.step traces to no while loop (the constraint solver is a while loop)."""
-    jaxpr = jax.make_jaxpr(mjx.step)(model, arm.reset(model, jnp.zeros(model.nq)))
+    jaxpr = jax.make_jaxpr(mjx.step)(model, mjx_arm.reset(model, jnp.zeros(model.nq)))
     return "while" not in str(jaxpr)
 
 
 def throughput(params, prim, batches, repeats, key):
     """Env-steps/s of MJX (as built, with extra disable flags, and execute) and of native rollout per batch size."""
-    mj_model, model = arm.build(params)
+    mj_model, model = mjx_arm.build(params)
     factor, _ = P.schedule(prim, params.timestep)
     n = len(factor)
     flags = mjx.DisableBit.CONSTRAINT | mjx.DisableBit.SENSOR | mjx.DisableBit.WARMSTART
@@ -177,8 +178,8 @@ def throughput(params, prim, batches, repeats, key):
 
 def settle(params, prim, batch, key):
     """Residual max |qvel| (rad/s) after primitives.execute, random primitives and the ±limit corners."""
-    _, model = arm.build(params)
-    fn = jax.jit(jax.vmap(lambda q0, tau: P.execute(model, arm.reset(model, q0), tau, prim, params.timestep).qvel))
+    _, model = mjx_arm.build(params)
+    fn = jax.jit(jax.vmap(lambda q0, tau: P.execute(model, mjx_arm.reset(model, q0), tau, prim, params.timestep).qvel))
     k1, k2 = jax.random.split(key)
     q0, tau = random_batch(k1, batch, params)
     speed = np.abs(np.asarray(fn(q0, tau))).max(axis=-1)
@@ -206,7 +207,7 @@ def settle(params, prim, batch, key):
 
 def native_trajectory(params, prim, q0, tau, every):
     """End-effector (pos (K,3), R (K,3,3)) at t = 0, every, 2 every, ... through wave + brake, native MuJoCo."""
-    m = mujoco.MjModel.from_xml_string(arm.mjcf(params))
+    m = mujoco.MjModel.from_xml_string(mjx_arm.mjcf(params))
     d = mujoco.MjData(m)
     d.qpos[:] = q0
     mujoco.mj_forward(m, d)
@@ -237,7 +238,7 @@ def timestep_study(prim, dts, reference_dt, fine_dt, every, n_prims, torque_max,
     taus = rng.uniform(-torque_max, torque_max, (n_prims, 3))
     taus[0] = np.array([6.0, -4.0, 3.0]) * torque_max / TORQUE_MAX
     traj = {
-        dt: [native_trajectory(robot.Arm(timestep=dt), prim, q, t, every) for q, t in zip(q0s, taus)]
+        dt: [native_trajectory(arm.Arm(timestep=dt), prim, q, t, every) for q, t in zip(q0s, taus)]
         for dt in sorted(set(dts) | {reference_dt, fine_dt})
     }
 
@@ -285,11 +286,11 @@ def main():
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--host-devices", type=int, default=1,
                         help="also time MJX with the batch sharded over this many XLA CPU devices")
-    parser.add_argument("--preset", default="paper3", choices=sorted(robot.PRESETS), help="the arm to step")
+    parser.add_argument("--preset", default="paper3", choices=sorted(arm.PRESETS), help="the arm to step")
     args = parser.parse_args()
     args.out = cli.out_file(args.out)  # a bad --out stops before any work
 
-    params, prim = robot.Arm(preset=args.preset), P.Primitive()
+    params, prim = arm.Arm(preset=args.preset), P.Primitive()
     batches = (1, 100) if args.quick else (1, 100, 1000)
     repeats = args.repeats or (2 if args.quick else 7)
     key = jax.random.key(args.seed)

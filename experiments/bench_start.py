@@ -28,7 +28,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from kmfdq import cli  # noqa: E402  (no JAX work in this process)
+from kmfdq.cli import common as cli  # noqa: E402  (no JAX work in this process)
 
 STUDIES = {"tiny": {"trials": {"n": 2, "budget": 5}}, "default": None}
 

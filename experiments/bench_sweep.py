@@ -22,9 +22,10 @@ from __future__ import annotations
 
 import sys
 
-from kmfdq import cli, host_devices  # noqa: E402
+from kmfdq.cli import common as cli  # noqa: E402
+from kmfdq._runtime import xla_flags
 
-host_devices.apply(sys.argv)  # before jax starts: XLA fixes the CPU device count then
+xla_flags.apply(sys.argv)  # before jax starts: XLA fixes the CPU device count then
 
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
@@ -43,12 +44,20 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from mujoco import rollout as mj_rollout  # noqa: E402
 
-from kmfdq import arm, compile_cache, config, primitives, registry, results, sweep  # noqa: E402
-from kmfdq.controller import Controller, Decision  # noqa: E402
+from kmfdq.sim import mjx_arm, primitives  # noqa: E402
+from kmfdq._runtime import compile_cache
+from kmfdq import config
+from kmfdq.controllers import registry
+from kmfdq.harness import results, sweep
+from kmfdq.controllers.kmf_dq import Controller, Decision  # noqa: E402
 
 COMPILE_SNIPPET = """
 import json, math, sys, time
-from kmfdq import arm, compile_cache, config, registry, rollout, sweep, trials
+from kmfdq.sim import mjx_arm
+from kmfdq._runtime import compile_cache
+from kmfdq import config
+from kmfdq.controllers import registry
+from kmfdq.harness import rollout, sweep, trials
 import jax, jax.numpy as jnp
 compile_cache.enable({cache!r})
 cfg = config.load({cfg!r})
@@ -111,7 +120,7 @@ def physics_only(cfg) -> Controller:
 def physics_floor(cfg, n_physics: int, threads: int = 2) -> dict:
     """Native MuJoCo stepping n_physics steps (B = trials, square-wave controls) with mujoco.rollout."""
     prim = cfg.primitive
-    mj_model, _ = arm.build(cfg.arm)
+    mj_model, _ = mjx_arm.build(cfg.arm)
     factor, _ = primitives.schedule(prim, cfg.arm.timestep)
     b = cfg.trials.n
     nstep = max(1, n_physics // b)

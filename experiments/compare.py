@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import sys
 
-from kmfdq import cli, host_devices
+from kmfdq.cli import common as cli
+from kmfdq._runtime import xla_flags
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -17,7 +18,10 @@ def main(argv: list[str] | None = None) -> dict:
 
     import time
 
-    from kmfdq import compile_cache, config, report, rundir, study
+    from kmfdq._runtime import compile_cache
+    from kmfdq import config
+    from kmfdq.output import report, rundir
+    from kmfdq.studies import study
 
     cfg = study.load(args.config, config.CompareConfig)  # validated before any JAX work
     compile_cache.enable()
@@ -32,5 +36,5 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    host_devices.apply(sys.argv)
+    xla_flags.apply(sys.argv)
     cli.run(main)

@@ -16,7 +16,7 @@ limits. On an arm of more than six joints D has a null space (the arm's self-mot
 end effector where it is), and a hold error in it is never corrected by the looks at one brake. There it
 also prints the hold error that three of the scheme's corrections at one pose leave, starting from a
 zero hold, with and without the look phase at the brake scaled per joint
-(``controller.self_motion_brakes``).
+(``kmf_dq.self_motion_brakes``).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ import dataclasses
 
 import numpy as np
 
-from kmfdq import cli
+from kmfdq.cli import common as cli
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -39,14 +39,18 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     import mujoco
 
-    from kmfdq import arm, config, controller, dq, grid, regression
+    from kmfdq.sim import mjx_arm
+    from kmfdq import config
+    from kmfdq.controllers import kmf_dq
+    from kmfdq.algebra import dq, regression
+    from kmfdq.studies import grids
 
-    overrides, axes = grid.parse_sets(args.set)
+    overrides, axes = grids.parse_sets(args.set)
     if axes:
         ap.error("--set takes one value per key here")
-    cfg = config.from_dict(config.SweepConfig, grid.with_overrides(config.read(args.config), overrides))
+    cfg = config.from_dict(config.SweepConfig, grids.with_overrides(config.read(args.config), overrides))
     desc = dataclasses.replace(cfg.arm, gravity=True)
-    m = mujoco.MjModel.from_xml_string(arm.mjcf(desc))
+    m = mujoco.MjModel.from_xml_string(mjx_arm.mjcf(desc))
     d = mujoco.MjData(m)
     lim = m.actuator_ctrlrange[:, 1].copy()
     n = m.nu
@@ -55,16 +59,16 @@ def main(argv: list[str] | None = None) -> None:
     def creep(q, hold, brake=1.0):
         """The end effector's creep (6,) over one look phase, each joint's brake ``brake`` times the config's,
         in the coordinates the scheme corrects with: ``regression.tangent`` of eq. 9's displacement, as
-        ``controller._watch`` computes it."""
+        ``kmf_dq._watch`` computes it."""
         m.dof_damping[:] = cfg.primitive.brake_damping * np.asarray(brake)
         d.qpos[:], d.qvel[:] = q, 0
         mujoco.mj_forward(m, d)
-        before = np.asarray(arm.observe(d))  # read now: d is stepped next
+        before = np.asarray(mjx_arm.observe(d))  # read now: d is stepped next
         d.ctrl[:] = np.clip(hold, -lim, lim)
         for _ in range(steps):
             mujoco.mj_step(m, d)
         mujoco.mj_forward(m, d)
-        return np.asarray(regression.tangent(dq.rel(before, arm.observe(d))), np.float64)
+        return np.asarray(regression.tangent(dq.rel(before, mjx_arm.observe(d))), np.float64)
 
     def drift(q, hold):
         """D (6, n) at q as the scheme measures it, by probes on ``hold``, and the creep at the hold (6,)."""
@@ -72,7 +76,7 @@ def main(argv: list[str] | None = None) -> None:
         p = cfg.controller.probe * lim
         return np.stack([(creep(q, hold + p[j] * np.eye(n)[j]) - base) / p[j] for j in range(n)], 1), base
 
-    r = controller.self_motion_brakes(n)
+    r = kmf_dq.self_motion_brakes(n)
 
     def corrected(q, g, scaled: bool, times: int = 3) -> float:
         """The hold error left by ``times`` of the scheme's corrections at q from a zero hold, largest over
@@ -94,13 +98,13 @@ def main(argv: list[str] | None = None) -> None:
     for _ in range(args.poses):
         q = rng.uniform(lo, hi)
         u = rng.uniform(-1, 1, n)
-        g = arm.gravity_torque(m, d, q)
+        g = mjx_arm.gravity_torque(m, d, q)
         d0, _ = drift(q, g)
         unseen.append(np.max(np.abs((np.eye(n) - np.linalg.pinv(d0) @ d0) @ g) / lim))
         if r is not None:
             left.append((corrected(q, g, False), corrected(q, g, True)))
         for dl in deltas:
-            d1 = drift(q + dl * u, arm.gravity_torque(m, d, q + dl * u))[0] if dl else d0
+            d1 = drift(q + dl * u, mjx_arm.gravity_torque(m, d, q + dl * u))[0] if dl else d0
             e = np.linalg.inv(s) @ (np.eye(n) - np.linalg.pinv(d0) @ d1) @ s
             rows[dl].append((np.max(np.abs(np.linalg.eigvals(e))), np.linalg.norm(e, 2)))
     print(f"{desc.preset or 'arm'}: brake {cfg.primitive.brake_damping:g} N·m·s/rad, look phases of "

@@ -16,7 +16,7 @@ import argparse
 
 import numpy as np
 
-from kmfdq import cli
+from kmfdq.cli import common as cli
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -32,14 +32,19 @@ def main(argv: list[str] | None = None) -> None:
     import jax.numpy as jnp
     import mujoco
 
-    from kmfdq import arm, compile_cache, config, grid, registry, rollout, sweep, trials
+    from kmfdq.sim import mjx_arm
+    from kmfdq._runtime import compile_cache
+    from kmfdq import config
+    from kmfdq.studies import grids
+    from kmfdq.controllers import registry
+    from kmfdq.harness import rollout, sweep, trials
 
     sets = ["arm.gravity=true", "controller.holding=learned", f"trials.n={args.trials}", "run.chunk=1",
             f"run.lanes={args.trials}"] + args.set
-    overrides, axes = grid.parse_sets(sets)
+    overrides, axes = grids.parse_sets(sets)
     if axes:
         ap.error("--set takes one value per key here")
-    cfg = config.from_dict(config.SweepConfig, grid.with_overrides(config.read(args.config), overrides))
+    cfg = config.from_dict(config.SweepConfig, grids.with_overrides(config.read(args.config), overrides))
     compile_cache.enable()
     ro = sweep.programs(cfg, registry.build("kmfdq", cfg))
     d = trials.sample(cfg, jnp.arange(args.trials))
@@ -47,7 +52,7 @@ def main(argv: list[str] | None = None) -> None:
                              rollout.Physics.of(cfg.arm, cfg.primitive, args.trials))
     targets = ro.fk(setup, d.q_target)
     carry = ro.start(setup, d.q_start, d.key)
-    model = mujoco.MjModel.from_xml_string(arm.mjcf(cfg.arm))
+    model = mujoco.MjModel.from_xml_string(mjx_arm.mjcf(cfg.arm))
     data = mujoco.MjData(model)
 
     i = args.trial
@@ -57,7 +62,7 @@ def main(argv: list[str] | None = None) -> None:
         carry, trace, _ = ro.run_chunk(setup, targets, carry)
         tau = np.asarray(trace.tau)[0, i]
         after = np.asarray(carry.data.qpos)[i]
-        error = np.asarray(carry.cstate.holding.hold)[i] - arm.gravity_torque(model, data, after)
+        error = np.asarray(carry.cstate.holding.hold)[i] - mjx_arm.gravity_torque(model, data, after)
         kind = "look" if not tau.any() else "explore" if bool(np.asarray(carry.cstate.exploring)[i]) else "control"
         print(f"{t:4d} {kind:8s} dist {float(np.asarray(trace.dist)[0, i]):.3f}  hold − gravity {error}  "
               f"travel {after - q}")

@@ -6,7 +6,7 @@
 from __future__ import annotations
 
 
-from kmfdq import cli
+from kmfdq.cli import common as cli
 from kmfdq.config import CONTROLLERS
 
 
@@ -15,7 +15,10 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--controller", default="kmfdq", choices=CONTROLLERS, help="controller to run (default kmfdq)")
     args = ap.parse_args(argv)
 
-    from kmfdq import compile_cache, config, plots, polygon, rundir
+    from kmfdq._runtime import compile_cache
+    from kmfdq import config
+    from kmfdq.output import plots, rundir
+    from kmfdq.studies import polygon
 
     cfg = config.load(args.config, config.PolygonConfig)
     out = rundir.create(args.out, "polygon", args.overwrite)

@@ -3,14 +3,14 @@
     python experiments/robustness.py --config configs/robustness.yaml --out runs/robustness
 
 The trials are split over every device; on a CPU host, one XLA device fewer than the
-cores by default (``--host-devices N`` to choose; see ``kmfdq/host_devices.py`` for why). ``--controller NAME`` runs a
+cores by default (``--host-devices N`` to choose; see ``kmfdq/xla_flags.py`` for why). ``--controller NAME`` runs a
 baseline instead of KMF-DQ on the same trials. A run checkpoints into its run directory; after a
 kill or Ctrl-C, the same command with ``--resume`` continues it. ``--set KEY=VALUE`` changes one
-setting; ``--set KEY=V1,V2,...`` (or a ``grid:`` section in the config, ``kmfdq/grid.py``) runs a grid,
-one study per cell, into ``<out>/cells/`` with ``grid.json``, ``grid.md`` and ``grid.png``; cells that
+setting; ``--set KEY=V1,V2,...`` (or a ``grid:`` section in the config, ``kmfdq/grids.py``) runs a grid,
+one study per cell, into ``<out>/cells/`` with ``grids.json``, ``grids.md`` and ``grids.png``; cells that
 differ only in traced settings run as one rollout of one compiled program.
 ``--coordinator HOST:PORT --num-processes N --process-id I`` (one command per process) splits the
-trials over N processes (``jax.distributed``; ``kmfdq/hosts.py``): process 0 writes the run directory.
+trials over N processes (``jax.distributed``; ``kmfdq/processes.py``): process 0 writes the run directory.
 """
 
 from __future__ import annotations
@@ -19,7 +19,8 @@ import json
 import sys
 from pathlib import Path
 
-from kmfdq import cli, host_devices
+from kmfdq.cli import common as cli
+from kmfdq._runtime import xla_flags
 from kmfdq.config import CONTROLLERS
 
 
@@ -38,31 +39,37 @@ def main(argv: list[str] | None = None) -> dict:
     if any(v is not None for v in group) and None in group:
         ap.error("--coordinator, --num-processes and --process-id go together")
 
-    from kmfdq import compile_cache, config, grid, hosts, rundir, warm
+    from kmfdq._runtime import compile_cache
+    from kmfdq import config
+    from kmfdq.studies import grids
+    from kmfdq.harness import processes, prefetch
+    from kmfdq.output import rundir
     from kmfdq.errors import check
 
     data = config.read(args.config)
-    overrides, axes = grid.parse_sets(args.set)
-    if grid.is_grid(data) or axes:  # every cell validated before any JAX work
+    overrides, axes = grids.parse_sets(args.set)
+    if grids.is_grid(data) or axes:  # every cell validated before any JAX work
         if args.resume:
-            raise config.ConfigError(grid.NO_RESUME)
+            raise config.ConfigError(grids.NO_RESUME)
         check(args.coordinator is None, "--coordinator", "one study (a grid runs its cells in one process)")
         compile_cache.enable()
-        from kmfdq import study
+        from kmfdq.studies import study
 
         out = Path(args.out or rundir.default("grid"))
         runs = study.grid(data, args.set, args.controller, out=out, overwrite=args.overwrite)
-        print((out / "grid.md").read_text(), end="")  # the table study.grid wrote
+        print((out / "grids.md").read_text(), end="")  # the table study.grid wrote
         print(f"{len(runs)} cells; output: {out}")
-        return json.loads((out / "grid.json").read_text())
-    cfg = config.from_dict(config.SweepConfig, grid.with_overrides(data, overrides))  # validated before any JAX work
+        return json.loads((out / "grids.json").read_text())
+    cfg = config.from_dict(config.SweepConfig, grids.with_overrides(data, overrides))  # validated before any JAX work
     if args.coordinator is not None:
         check(args.num_processes >= 1 and 0 <= args.process_id < args.num_processes, "--process-id",
               f"an index in [0, {args.num_processes}) of ≥ 1 processes")
-        hosts.initialize(args.coordinator, args.num_processes, args.process_id)
+        processes.initialize(args.coordinator, args.num_processes, args.process_id)
     compile_cache.enable()
-    warm.prefetch(cfg, args.controller)  # the compiled programs load while the simulator is imported
-    from kmfdq import report, study, sweep
+    prefetch.prefetch(cfg, args.controller)  # the compiled programs load while the simulator is imported
+    from kmfdq.output import report
+    from kmfdq.studies import study
+    from kmfdq.harness import sweep
 
     out = args.out or rundir.default("robustness")
     try:
@@ -72,8 +79,8 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"stopped at primitive {e.t}; to continue: python {sys.argv[0]} --config {args.config}{sets} "
               f"--controller {args.controller} --out {out} --resume", file=sys.stderr)
         raise SystemExit(130) from None
-    if hosts.index() != 0:
-        print(f"process {hosts.index()}: {len(r.arrays['reached'])} trials sent to process 0")
+    if processes.index() != 0:
+        print(f"process {processes.index()}: {len(r.arrays['reached'])} trials sent to process 0")
         return r.metrics
     print(report.table(r.metrics))
     print(f"wall time {r.metrics['wall_s']:.1f} s (compile included) on {r.metrics['devices']} device(s) "
@@ -82,5 +89,5 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    host_devices.apply(sys.argv)
+    xla_flags.apply(sys.argv)
     cli.run(main)

@@ -24,7 +24,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from kmfdq import cli
+from kmfdq.cli import common as cli
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -1,7 +1,7 @@
 """The errors a user's input raises: a bad config, config file or run directory.
 
 Each is a ``UsageError``, which the CLIs report as one line naming the problem, with exit status 2
-(``kmfdq.cli``); library callers catch the specific type.
+(``kmfdq.cli.common``); library callers catch the specific type.
 """
 
 from __future__ import annotations

@@ -29,7 +29,7 @@ import jax  # noqa: E402
 import pytest  # noqa: E402
 from hypothesis import HealthCheck, settings  # noqa: E402
 
-from kmfdq import compile_cache  # noqa: E402
+from kmfdq._runtime import compile_cache  # noqa: E402
 
 # Every program is cached (the suite is many small compiles), in $JAX_COMPILATION_CACHE_DIR or
 # the git-ignored <repo>/.jax_cache.

@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from kmfdq import arm
-from kmfdq import primitives as P
+from kmfdq.sim import mjx_arm
+from kmfdq.sim import primitives as P
 
 
 # The small study the harness tests share (one controller/arm/chunk setting, so they share compiled
@@ -54,7 +54,7 @@ def check_derivatives(name, f, args):
 
 def native_rollout(params, qpos, tau, prim):
     """Reference: mj_step loop on the same MJCF with the same per-step torques and the same brake."""
-    m = mujoco.MjModel.from_xml_string(arm.mjcf(params))
+    m = mujoco.MjModel.from_xml_string(mjx_arm.mjcf(params))
     d = mujoco.MjData(m)
     d.qpos[:] = qpos
     mujoco.mj_forward(m, d)

@@ -1,4 +1,4 @@
-"""The MJX arm (kmfdq.arm) and its primitives (kmfdq.primitives) against native MuJoCo and Table 2."""
+"""The MJX arm (kmfdq.sim.mjx_arm) and its primitives (kmfdq.sim.primitives) against native MuJoCo and Table 2."""
 
 import dataclasses
 
@@ -8,14 +8,15 @@ import pytest
 
 import jax
 import jax.numpy as jnp
-from kmfdq.sim import mjx
+from kmfdq.sim.engine import mjx
 
-from kmfdq import arm, dq, quat, robot
-from kmfdq import primitives as P
+from kmfdq.sim import mjx_arm, arm
+from kmfdq.algebra import dq, quat
+from kmfdq.sim import primitives as P
 from kmfdq.errors import ConfigError
 from support import native_rollout
 
-PARAMS = robot.Arm()
+PARAMS = arm.Arm()
 PRIM = P.Primitive()
 RESIDUAL_SPEED_BOUND = 0.1  # rad/s, max |qvel| after the 0.1 s brake; measured worst ~0.06 (experiments/bench_sim.py)
 
@@ -38,18 +39,18 @@ Q0 = np.deg2rad(np.array([[125.0, 0.0, -15.0], [30, 40, 50], [-90, 20, -60], [10
                           [0, 0, 0], [-170, 90, 45], [60, -30, -90], [135, -60, 50]]))
 TAU = np.array([[6.0, -4.0, 3.0], [-2, 8, -9], [10, 10, -10], [-10, 10, 10],
                 [10, -10, 10], [3, 0, -7], [14, -25, 0.5], [-10, -10, -10]])  # row 6 exceeds the limit
-VARIATION = arm.Variation(LENGTHS / 0.5, MASSES)  # the eight arms as the paper arm's per-link factors
+VARIATION = mjx_arm.Variation(LENGTHS / 0.5, MASSES)  # the eight arms as the paper arm's per-link factors
 
 
-def paper_arm(lengths, masses=(1.0, 1.0, 1.0)) -> robot.Arm:
+def paper_arm(lengths, masses=(1.0, 1.0, 1.0)) -> arm.Arm:
     """The paper's arm with other link lengths and masses, as its own DH table."""
-    rows = [robot.DH(float(a), 0.0, alpha) for a, alpha in zip(lengths, (0.0, 90.0, 0.0))]
-    return robot.Arm(dh=rows, link_masses=tuple(float(m) for m in masses), torque_limit=10.0,
+    rows = [arm.DH(float(a), 0.0, alpha) for a, alpha in zip(lengths, (0.0, 90.0, 0.0))]
+    return arm.Arm(dh=rows, link_masses=tuple(float(m) for m in masses), torque_limit=10.0,
                      joint_range_deg=PARAMS.joint_range_deg, joint_limits=False)
 
 
 def native_pose(d):
-    """The native site pose as a DQ, by the same conversion as arm.observe."""
+    """The native site pose as a DQ, by the same conversion as mjx_arm.observe."""
     r = quat.from_matrix(jnp.asarray(d.site_xmat[0].reshape(3, 3)))
     return dq.from_rt(r, jnp.asarray(d.site_xpos[0]))
 
@@ -63,12 +64,12 @@ def pose_error(x, y):
 
 @pytest.fixture(scope="module")
 def model():
-    return arm.build(PARAMS)
+    return mjx_arm.build(PARAMS)
 
 
 @pytest.fixture(scope="module")
 def fk():
-    return jax.jit(arm.fk)
+    return jax.jit(mjx_arm.fk)
 
 
 @pytest.fixture(scope="module")
@@ -84,39 +85,39 @@ def single(model, traces):
         traces["execute"] += 1
         return P.execute(m, d, tau, prim, dt)
 
-    return jax.jit(arm.reset), jax.jit(counted, static_argnames=("prim", "dt"))
+    return jax.jit(mjx_arm.reset), jax.jit(counted, static_argnames=("prim", "dt"))
 
 
 @pytest.fixture(scope="module")
 def batch(model):
     """The eight instances after one primitive each, all in one vmapped, jitted call."""
     _, mx = model
-    bm, axes = arm.instances(mx, PARAMS, VARIATION)
-    reset = jax.vmap(arm.reset, in_axes=(axes, 0))
+    bm, axes = mjx_arm.instances(mx, PARAMS, VARIATION)
+    reset = jax.vmap(mjx_arm.reset, in_axes=(axes, 0))
     execute = jax.vmap(P.execute, in_axes=(axes, 0, 0, None, None))
     run = jax.jit(lambda m, q, t: execute(m, reset(m, q), t, PRIM, PARAMS.timestep))
     data = run(bm, jnp.asarray(Q0), jnp.asarray(TAU))
-    return bm, data, jax.vmap(arm.observe)(data)
+    return bm, data, jax.vmap(mjx_arm.observe)(data)
 
 
 def test_params_validate():
     with pytest.raises(ConfigError, match="dh\\[1\\].a"):
-        robot.Arm(dh=[robot.DH(0.5, 0, 0), dict(a=float("inf"), d=0, alpha_deg=0)], link_masses=(1, 1),
+        arm.Arm(dh=[arm.DH(0.5, 0, 0), dict(a=float("inf"), d=0, alpha_deg=0)], link_masses=(1, 1),
                   torque_limit=1.0)
     with pytest.raises(ConfigError, match="link_masses"):
-        robot.Arm(link_masses=(1.0, 1.0))
+        arm.Arm(link_masses=(1.0, 1.0))
     with pytest.raises(ConfigError, match="torque_limit"):
-        robot.Arm(torque_limit=0.0)
+        arm.Arm(torque_limit=0.0)
     with pytest.raises(ConfigError, match="timestep"):
-        robot.Arm(timestep=float("nan"))
+        arm.Arm(timestep=float("nan"))
     with pytest.raises(ConfigError, match="damping"):
-        robot.Arm(damping=-1.0)
+        arm.Arm(damping=-1.0)
     with pytest.raises(ConfigError, match="brake_damping"):
         P.Primitive(brake_damping=-1.0)
     with pytest.raises(ConfigError, match="duration"):
         P.Primitive(duration=0.0)
     # one description, however it is spelled: hashable, so a jit static argument
-    assert hash(robot.Arm(preset="paper3", link_masses=[1, 1, 1], torque_limit=[10, 10, 10])) == hash(PARAMS)
+    assert hash(arm.Arm(preset="paper3", link_masses=[1, 1, 1], torque_limit=[10, 10, 10])) == hash(PARAMS)
     assert paper_arm((0.5, 0.5, 0.5)).dh == PARAMS.dh
 
 
@@ -145,12 +146,12 @@ def test_schedule_is_eq18_per_step(dt):
 
 def test_mjcf_site_is_dh_frame3():
     other = paper_arm((0.4, 0.6, 0.3))
-    m = mujoco.MjModel.from_xml_string(arm.mjcf(other))
+    m = mujoco.MjModel.from_xml_string(mjx_arm.mjcf(other))
     d = mujoco.MjData(m)
     for q in np.random.default_rng(0).uniform(-np.pi, np.pi, (10, 3)):
         d.qpos[:] = q
         mujoco.mj_kinematics(m, d)
-        rot, pos = arm.dh_fk_matrix(other, q)
+        rot, pos = mjx_arm.dh_fk_matrix(other, q)
         np.testing.assert_allclose(d.site_xpos[0], pos, atol=1e-6)
         np.testing.assert_allclose(d.site_xmat[0].reshape(3, 3), rot, atol=1e-6)
 
@@ -161,12 +162,12 @@ def test_fk_reproduces_table2(model, fk, record_metric):
         q = np.deg2rad(q)
         x = fk(mx, q)
         assert bool(dq.is_unit(x))
-        record_metric("arm.fk vs Table 2 position (m)", np.abs(np.asarray(dq.translation(x)) - pos).max(), 1e-3)
-        record_metric("arm.fk vs Table 2 Euler XYZ (rad)",
+        record_metric("mjx_arm.fk vs Table 2 position (m)", np.abs(np.asarray(dq.translation(x)) - pos).max(), 1e-3)
+        record_metric("mjx_arm.fk vs Table 2 Euler XYZ (rad)",
                np.abs(np.asarray(quat.to_euler_xyz(dq.rotation(x))) - euler).max(), 1e-3)
         np.testing.assert_allclose(np.asarray(dq.translation(x)), pos, atol=1e-3)
         np.testing.assert_allclose(np.asarray(quat.to_euler_xyz(dq.rotation(x))), euler, atol=1e-3)
-        assert dq.dist(x, arm.dh_fk(PARAMS, jnp.asarray(q))) < 1e-5
+        assert dq.dist(x, mjx_arm.dh_fk(PARAMS, jnp.asarray(q))) < 1e-5
 
 
 def test_mjx_matches_native_rollout(model, single, fk, record_metric):
@@ -176,31 +177,31 @@ def test_mjx_matches_native_rollout(model, single, fk, record_metric):
     data = execute(mx, reset(mx, q0), tau, PRIM, PARAMS.timestep)
     _, d = native_rollout(PARAMS, q0, tau, PRIM)
     np.testing.assert_allclose(np.asarray(data.qpos), d.qpos, atol=1e-4)
-    pos, rot = pose_error(arm.observe(data), native_pose(d))
+    pos, rot = pose_error(mjx_arm.observe(data), native_pose(d))
     record_metric("arm MJX vs native ee position after a primitive (m)", pos, 1e-4)
     record_metric("arm MJX vs native ee rotation after a primitive (rad)", rot, 1e-4)
     assert pos < 1e-4 and rot < 1e-4
     assert float(jnp.max(jnp.abs(data.qpos - q0))) > 0.1  # the primitive did move the arm
-    assert dq.dist(arm.observe(data), fk(mx, data.qpos)) < 1e-5  # the observed pose is that of the final qpos
+    assert dq.dist(mjx_arm.observe(data), fk(mx, data.qpos)) < 1e-5  # the observed pose is that of the final qpos
 
 
 def test_instances_fields_equal_compiled(model):
     mj_base, mx = model
-    bm, axes = arm.instances(mx, PARAMS, VARIATION)
+    bm, axes = mjx_arm.instances(mx, PARAMS, VARIATION)
     batched = {jax.tree_util.keystr(path, simple=True) for path, _ in jax.tree_util.tree_leaves_with_path(axes)}
-    assert batched == set(arm.INSTANCE_FIELDS)
+    assert batched == set(mjx_arm.INSTANCE_FIELDS)
     # fields MuJoCo derives that differ between arms but enter no dynamics of this constraint-free arm
     unused = {"actuator_acc0", "body_invweight0", "dof_invweight0", "dof_M0",
               "geom_aabb", "geom_pos", "geom_rbound", "geom_size"}
     mjx_fields = {f.name for f in dataclasses.fields(mjx.Model)}  # what MJX carries over from MjModel
     for i in range(B):
-        m = mujoco.MjModel.from_xml_string(arm.mjcf(paper_arm(LENGTHS[i], MASSES[i])))
-        for name in arm.INSTANCE_FIELDS:
+        m = mujoco.MjModel.from_xml_string(mjx_arm.mjcf(paper_arm(LENGTHS[i], MASSES[i])))
+        for name in mjx_arm.INSTANCE_FIELDS:
             np.testing.assert_allclose(np.asarray(getattr(bm, name)[i]), getattr(m, name), rtol=1e-6, atol=1e-9)
         differing = {n for n in mjx_fields if isinstance(getattr(m, n, None), np.ndarray)
                      and getattr(m, n).shape == getattr(mj_base, n).shape
                      and not np.array_equal(getattr(m, n), getattr(mj_base, n))}
-        assert differing - set(arm.INSTANCE_FIELDS) <= unused, differing - set(arm.INSTANCE_FIELDS) - unused
+        assert differing - set(mjx_arm.INSTANCE_FIELDS) <= unused, differing - set(mjx_arm.INSTANCE_FIELDS) - unused
 
 
 def test_instances_match_their_native_models(batch, record_metric):

@@ -4,9 +4,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from kmfdq import broyden, controller, dq, quat
+from kmfdq.controllers import broyden, kmf_dq
+from kmfdq.algebra import dq, quat
 from kmfdq.config import BroydenConfig, ControllerConfig
-from kmfdq.regression import tangent
+from kmfdq.algebra.regression import tangent
 
 CFG = ControllerConfig(k=4, memory=16, initial_explore=4, reexplore_count=2, reexplore_max=3, step_cap=0.1)
 J_TRUE = jnp.asarray(np.random.default_rng(0).normal(scale=0.02, size=(6, 3)))  # tangent per N·m
@@ -15,17 +16,17 @@ J_TRUE = jnp.asarray(np.random.default_rng(0).normal(scale=0.02, size=(6, 3)))  
 def linear_arm(pose, tau):
     """The pose after primitive tau: displaced by d = from_tangent(J_TRUE·tau) in eq. 9's sense,
     so that dq.rel(pose, after) = d exactly."""
-    d = controller.from_tangent(J_TRUE.astype(pose.dtype) @ tau)
+    d = kmf_dq.from_tangent(J_TRUE.astype(pose.dtype) @ tau)
     return dq.from_rt(quat.mul(dq.rotation(pose), dq.rotation(d)), dq.translation(pose) + dq.translation(d))
 
 
 def start_pose():
-    return controller.from_tangent(jnp.asarray([0.1, -0.2, 0.3, 0.25, 0.1, 0.05]))
+    return kmf_dq.from_tangent(jnp.asarray([0.1, -0.2, 0.3, 0.25, 0.1, 0.05]))
 
 
 def test_from_tangent_inverts_tangent():
     y = jnp.asarray(np.random.default_rng(1).normal(scale=0.3, size=(50, 6)))
-    np.testing.assert_allclose(tangent(controller.from_tangent(y)), y, atol=2e-6)
+    np.testing.assert_allclose(tangent(kmf_dq.from_tangent(y)), y, atol=2e-6)
 
 
 def test_secant_update_explains_the_last_step_and_nothing_else():
@@ -61,7 +62,7 @@ def test_broyden_fits_the_exploration_then_steps_to_the_subgoal():
     np.testing.assert_allclose(s.jac, J_TRUE, atol=2e-4)  # least squares of an exact linear map
     tau, s, d = decide(s, p, target)
     assert not bool(d.exploring) and not bool(d.done)
-    y = tangent(dq.rel(p, controller.subgoal(p, target, CFG.step_cap, CFG.final_cap)))
+    y = tangent(dq.rel(p, kmf_dq.subgoal(p, target, CFG.step_cap, CFG.final_cap)))
     np.testing.assert_allclose(J_TRUE @ tau, J_TRUE @ jnp.linalg.lstsq(J_TRUE, y)[0], atol=1e-4)  # least squares
     jac_before = s.jac
     s = record(s, p, tau, linear_arm(p, tau))
@@ -81,21 +82,21 @@ def test_broyden_fits_the_exploration_then_steps_to_the_subgoal():
 def test_linear_local_model_recovers_a_linear_arm():
     rng = np.random.default_rng(4)
     a = jnp.asarray(rng.uniform(-1, 1, size=(3, 4)))  # primitives of 4 neighbours (n, k)
-    psi = controller.from_tangent((J_TRUE @ a).T)  # their displacements
+    psi = kmf_dq.from_tangent((J_TRUE @ a).T)  # their displacements
     b_star = jnp.asarray([2.0, -1.0, 0.5])
-    desired = controller.from_tangent(J_TRUE @ b_star)
-    fit = controller.linear_regression(desired, psi, a, 10.0)
+    desired = kmf_dq.from_tangent(J_TRUE @ b_star)
+    fit = kmf_dq.linear_regression(desired, psi, a, 10.0)
     np.testing.assert_allclose(fit.tau, b_star, rtol=1e-3, atol=1e-3)
     assert float(fit.residual) < 1e-4 and float(dq.dist(fit.anticipated, desired)) < 1e-4
-    clipped = controller.linear_regression(desired, psi, a, 1.0)  # torque bound: clipped
+    clipped = kmf_dq.linear_regression(desired, psi, a, 1.0)  # torque bound: clipped
     assert float(jnp.max(jnp.abs(clipped.tau))) <= 1.0 and float(clipped.residual) > 1e-3
 
 
 def test_kmf_linear_shares_kmfdq_exploration_and_memory():
-    ctrl_dq = controller.kmfdq(CFG, 3, 10.0)
-    ctrl_lin = controller.kmf_linear(CFG, 3, 10.0)
+    ctrl_dq = kmf_dq.kmfdq(CFG, 3, 10.0)
+    ctrl_lin = kmf_dq.kmf_linear(CFG, 3, 10.0)
     dec_dq, dec_lin, rec_lin = jax.jit(ctrl_dq.decide), jax.jit(ctrl_lin.decide), jax.jit(ctrl_lin.record)
-    p, target = start_pose(), controller.from_tangent(jnp.asarray([0.3, 0.1, -0.2, 0.1, 0.3, 0.0]))
+    p, target = start_pose(), kmf_dq.from_tangent(jnp.asarray([0.3, 0.1, -0.2, 0.1, 0.3, 0.0]))
     s1, s2 = ctrl_dq.init(jax.random.key(5), p), ctrl_lin.init(jax.random.key(5), p)
     for _ in range(CFG.initial_explore):  # identical exploration: same key, same draws (memory aside)
         t1, s1, _ = dec_dq(s1, p, target)

@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 import yaml
 
-from kmfdq import checkpoint, config, errors, study
+from kmfdq.harness import checkpoint
+from kmfdq import config, errors
+from kmfdq.studies import study
 from support import SMALL
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -47,7 +49,8 @@ def test_sigkilled_run_resumes_to_the_same_arrays(full, tmp_path):
     # The run kills itself (SIGKILL: no handler, no cleanup) when primitive 16 is reached.
     p = child(f"""
 import os, signal
-from kmfdq import report, study
+from kmfdq.output import report
+from kmfdq.studies import study
 def progress(t, h, done, n):
     if t >= 16:
         os.kill(os.getpid(), signal.SIGKILL)
@@ -72,7 +75,8 @@ def test_ctrl_c_checkpoints_and_prints_how_to_resume(full, tmp_path):
     p = child(f"""
 import os, signal, sys
 sys.path.insert(0, {str(ROOT / "experiments")!r})
-from kmfdq import cli, report
+from kmfdq.cli import common as cli
+from kmfdq.output import report
 import robustness
 def progress(t, h, done, n):
     if t == 8:

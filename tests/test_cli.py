@@ -9,7 +9,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from kmfdq import cli, errors, report, rundir
+from kmfdq.cli import common as cli
+from kmfdq import errors
+from kmfdq.output import report, rundir
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
@@ -121,9 +123,9 @@ MESH_MODEL = """<mujoco><asset><mesh name="tet" vertex="0 0 0 1 0 0 0 1 0 0 0 1"
 
 
 def test_mjx_mesh_libraries_load_on_first_use():
-    """``kmfdq.sim`` imports MJX without trimesh and scipy.spatial, and a mesh still converts (they load then)."""
+    """``kmfdq.sim.engine`` imports MJX without trimesh and scipy.spatial, and a mesh still converts (they load then)."""
     code = f"""import sys, importlib.util
-from kmfdq.sim import mujoco, mjx
+from kmfdq.sim.engine import mujoco, mjx
 from mujoco.mjx._src import mesh
 lazy = [isinstance(m, importlib.util._LazyModule) for m in (sys.modules["trimesh"], sys.modules["scipy.spatial"])]
 model = mjx.put_model(mujoco.MjModel.from_xml_string({MESH_MODEL!r}))

@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 import yaml
 
-from kmfdq import config, results, study
+from kmfdq import config
+from kmfdq.harness import results
+from kmfdq.studies import study
 from support import SMALL, TRAJECTORY
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -5,7 +5,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from kmfdq import config, robot
+from kmfdq import config
+from kmfdq.sim import arm
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -25,7 +26,7 @@ def test_round_trip_through_yaml(tmp_path):
 
 def test_defaults_fill_omitted_keys():
     cfg = config.from_dict(config.SweepConfig, {"trials": {"n": 8, "budget": 30}})
-    assert cfg.trials.n == 8 and cfg.controller.k == 4 and cfg.arm.dh == robot.PRESETS["paper3"]["dh"]
+    assert cfg.trials.n == 8 and cfg.controller.k == 4 and cfg.arm.dh == arm.PRESETS["paper3"]["dh"]
 
 
 @pytest.mark.parametrize(
@@ -85,7 +86,7 @@ def test_bad_values_name_the_key(data, key, expected):
 
 def test_presets_and_overrides():
     ur = config.from_dict(config.SweepConfig, {"arm": {"preset": "ur5e", "link_masses": [1, 2, 3, 4, 5, 6]}})
-    assert ur.arm.dh == robot.PRESETS["ur5e"]["dh"] and ur.arm.link_masses == (1, 2, 3, 4, 5, 6)
+    assert ur.arm.dh == arm.PRESETS["ur5e"]["dh"] and ur.arm.link_masses == (1, 2, 3, 4, 5, 6)
     assert ur.arm.torque_limit == (150, 150, 150, 28, 28, 28) and not ur.arm.joint_limits
     assert ur.controller.k == 7 and ur.controller.initial_explore == 14  # n + 1 and 2·(n + 1) for n = 6
     b = ur.trials.bounds(ur.arm)

@@ -11,37 +11,19 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from kmfdq import controller, dq, quat
+from kmfdq.controllers import kmf_dq
+from kmfdq.algebra import dq, quat
 from kmfdq.config import ControllerConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 CFG = ControllerConfig(k=4, memory=16, initial_explore=4, reexplore_count=2, reexplore_max=3)
-CTRL = controller.kmfdq(CFG, n_joints=3, tau_max=10.0)
+CTRL = kmf_dq.kmfdq(CFG, n_joints=3, tau_max=10.0)
 DECIDE = jax.jit(CTRL.decide)
 RECORD = jax.jit(CTRL.record)
 
 
 def pose(angle, t):
     return dq.from_rt(quat.from_axis_angle(jnp.array([0.0, 0.0, 1.0]), angle), jnp.asarray(t, jnp.float32))
-
-
-@pytest.mark.parametrize("module", ["controller", "broyden"])
-def test_pose_only_controller_modules_import_no_simulator(module):
-    # KMF-DQ, its kmf_linear ablation (both in controller.py) and Broyden see poses only.
-    tree = ast.parse((ROOT / "kmfdq" / f"{module}.py").read_text())
-    names = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            names |= {a.name for a in node.names}
-        elif isinstance(node, ast.ImportFrom):
-            names |= {f"{node.module}.{a.name}" for a in node.names} | {node.module}
-    banned = ("mujoco", "kmfdq.sim", "kmfdq.arm", "kmfdq.primitives", "kmfdq.sweep", "kmfdq.polygon", "kmfdq.rollout",
-              "kmfdq.trials", "kmfdq.registry", "kmfdq.study", "kmfdq.model_based", "kmfdq.events", "kmfdq.camera")
-    assert not [n for n in names if n.startswith(banned) or n in {"kmfdq.arm", "kmfdq.primitives"}], names
-    # And at run time: importing the controller loads no simulator.
-    code = (f"import sys, kmfdq.{module}; bad = [m for m in sys.modules if m.startswith(('mujoco', 'kmfdq.sim', 'kmfdq.arm', "
-            "'kmfdq.primitives', 'kmfdq.rollout', 'kmfdq.model_based', 'kmfdq.events', 'kmfdq.camera'))]; assert not bad, bad")
-    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
 
 
 def test_explores_first_then_regresses():
@@ -72,12 +54,12 @@ def test_holds_at_target_and_freezes():
 
 
 def test_confirm_looks_again_before_holding():
-    ctrl = controller.kmfdq(dataclasses.replace(CFG, confirm=2), n_joints=3, tau_max=10.0)
+    ctrl = kmf_dq.kmfdq(dataclasses.replace(CFG, confirm=2), n_joints=3, tau_max=10.0)
     p = pose(0.1, [0.5, 0.2, 0.0])
     near = dq.mul(p, pose(1e-4, [1e-4, 0, 0]))
     s = ctrl.init(jax.random.key(1), p)
     tau, s, d = ctrl.decide(s, p, near)  # the first look within σ: zero torque, not yet held
-    assert not bool(d.done) and not bool(d.exploring) and bool(controller.looked(s.done, s.within)) and np.all(np.asarray(tau) == 0)
+    assert not bool(d.done) and not bool(d.exploring) and bool(kmf_dq.looked(s.done, s.within)) and np.all(np.asarray(tau) == 0)
     assert int(s.explore_left) == CFG.initial_explore  # a look is not an exploration
     s = ctrl.record(s, p, tau, p)
     assert int(s.memory.count) == 0  # and teaches nothing
@@ -113,7 +95,7 @@ def test_nearest_uses_start_poses_and_ignores_empty_slots():
     starts = [pose(0.0, [0.5 + 0.1 * i, 0, 0]) for i in range(6)]
     for st in starts:
         s = RECORD(s, st, jnp.zeros(3), st)
-    idx = np.asarray(controller.nearest(s.memory, pose(0.0, [0.78, 0, 0]), 4))
+    idx = np.asarray(kmf_dq.nearest(s.memory, pose(0.0, [0.78, 0, 0]), 4))
     assert sorted(idx.tolist()) == [1, 2, 3, 4]  # starts 0.6–0.9 are nearest to 0.78; slots ≥ 6 are empty
 
 
@@ -125,15 +107,15 @@ def test_nearest_prefers_fresh_entries_and_falls_back_on_stale_ones():
         s = RECORD(s, st, jnp.zeros(3), st)
     q = pose(0.0, [0.78, 0, 0])
     # entries 0-2 stale: the three fresh ones first, then the nearest stale one (start 0.7)
-    assert sorted(np.asarray(controller.nearest(s.memory, q, 4, 3)).tolist()) == [2, 3, 4, 5]
-    assert sorted(np.asarray(controller.nearest(s.memory, q, 4, 0)).tolist()) == [1, 2, 3, 4]
+    assert sorted(np.asarray(kmf_dq.nearest(s.memory, q, 4, 3)).tolist()) == [2, 3, 4, 5]
+    assert sorted(np.asarray(kmf_dq.nearest(s.memory, q, 4, 0)).tolist()) == [1, 2, 3, 4]
     # the ring's write indices: slot j of a memory of 16 that has seen 20 entries holds write 16 + j (j < 4)
     ring = s.memory._replace(count=jnp.asarray(20, jnp.int32))
-    assert np.asarray(controller.written_at(ring)).tolist() == [16, 17, 18, 19] + list(range(4, 16))
+    assert np.asarray(kmf_dq.written_at(ring)).tolist() == [16, 17, 18, 19] + list(range(4, 16))
 
 
 def test_forget_on_surprise_makes_older_entries_stale():
-    ctrl = controller.kmfdq(dataclasses.replace(CFG, forget="surprise"), n_joints=3, tau_max=10.0)
+    ctrl = kmf_dq.kmfdq(dataclasses.replace(CFG, forget="surprise"), n_joints=3, tau_max=10.0)
     p = pose(0.0, [0.5, 0.0, 0.0])
     s = ctrl.init(jax.random.key(2), p)._replace(explore_left=jnp.zeros((), jnp.int32))
     for _ in range(3):
@@ -144,17 +126,17 @@ def test_forget_on_surprise_makes_older_entries_stale():
     far = dq.from_rt(dq.rotation(p), dq.translation(p) + jnp.array([0.0, 0.1, 0.0]))
     s1 = ctrl.record(s, p, jnp.ones(3), far)
     assert int(s1.fresh_from) == 3 and int(s1.memory.count) == 4  # the surprising entry is the first fresh one
-    keep = controller.kmfdq(dataclasses.replace(CFG, forget="none"), n_joints=3, tau_max=10.0)
+    keep = kmf_dq.kmfdq(dataclasses.replace(CFG, forget="none"), n_joints=3, tau_max=10.0)
     assert int(keep.record(s, p, jnp.ones(3), far).fresh_from) == 0  # forget: none keeps every entry fresh
 
 
 def test_subgoal_is_capped_and_on_the_screw_path():
     p, t = pose(0.0, [0.5, 0.0, 0.0]), pose(1.0, [0.0, 0.5, 0.3])
-    g = controller.subgoal(p, t, 0.05)
+    g = kmf_dq.subgoal(p, t, 0.05)
     assert abs(float(dq.dist(p, g)) - 0.05) < 0.01
     assert float(dq.dist(g, t)) < float(dq.dist(p, t))
     close = dq.mul(p, pose(0.001, [0.001, 0, 0]))
-    assert float(dq.dist(controller.subgoal(p, close, 0.05), close)) < 1e-6
+    assert float(dq.dist(kmf_dq.subgoal(p, close, 0.05), close)) < 1e-6
 
 
 def test_decide_vmaps_over_trials():

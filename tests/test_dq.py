@@ -1,4 +1,4 @@
-"""Tests of kmfdq.dq: pytransform3d oracles, algebraic properties, float32 accuracy, gradients, batching.
+"""Tests of kmfdq.algebra.dq: pytransform3d oracles, algebraic properties, float32 accuracy, gradients, batching.
 
 Layout and conventions are the library's: (..., 8) = [real(4), dual(4)], pose = r + ε/2·t·r.
 Every op is jitted once at module level and called with fixed shapes, so hypothesis examples never
@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import pytransform3d.trajectories as ptr
 import pytransform3d.transformations as pt
 
-from kmfdq import dq, quat
+from kmfdq.algebra import dq, quat
 from support import check_derivatives as _check_derivatives
 
 ORACLE_TOL = 1e-12  # max abs error against pytransform3d in float64

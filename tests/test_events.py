@@ -9,7 +9,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from kmfdq import arm, camera, config, dq, events, quat, results, study
+from kmfdq.sim import mjx_arm, camera, events
+from kmfdq import config
+from kmfdq.algebra import dq, quat
+from kmfdq.harness import results
+from kmfdq.studies import study
 from kmfdq.config import Event, ObservationConfig, SweepConfig
 from kmfdq.errors import ConfigError
 
@@ -63,7 +67,7 @@ def test_event_draws_and_the_change_in_effect():
     dtype = ambient_dtype()
     trial_at = jnp.asarray([6, 7], jnp.int32)
     before = events.change_at(cfg.events, 3, trial_at, jnp.int32(5), dtype)
-    for got, want in zip(before, arm.Change.none(3, dtype)):
+    for got, want in zip(before, mjx_arm.Change.none(3, dtype)):
         np.testing.assert_array_equal(got, want)
     mid = events.change_at(cfg.events, 3, trial_at, jnp.int32(6), dtype)
     np.testing.assert_allclose(mid.link_scale, [1, 1, 1.5])
@@ -107,7 +111,7 @@ def changed_pose(cfg, q, trial_scale):
     e = cfg.events[0]
     rows = tuple(dataclasses.replace(r, a=r.a * float(s) * f, d=r.d * float(s) * f, offset_deg=r.offset_deg + o)
                  for r, s, f, o in zip(cfg.arm.dh, trial_scale, e.link_scale, e.joint_offset_deg))
-    rot, pos = arm.dh_fk_matrix(dataclasses.replace(cfg.arm, dh=rows), q)
+    rot, pos = mjx_arm.dh_fk_matrix(dataclasses.replace(cfg.arm, dh=rows), q)
     tool_rot = quat.to_matrix(quat.from_euler_xyz(jnp.deg2rad(jnp.asarray(e.tool_euler_deg, q.dtype))))
     return dq.from_rt(quat.from_matrix(rot @ tool_rot), pos + rot @ jnp.asarray(e.tool, q.dtype))
 
@@ -127,7 +131,7 @@ def test_an_event_takes_effect_at_exactly_its_primitive(changed):
         drawn = dataclasses.replace(cfg.arm, dh=tuple(
             dataclasses.replace(row, a=row.a * float(f), d=row.d * float(f)) for row, f in zip(cfg.arm.dh, a["link_scale"][i])))
         # the pose after primitive s − 1 is the drawn arm's
-        assert float(dq.dist(jnp.asarray(a["pose_trace"][i, s - 1]), arm.dh_fk(drawn, q[s - 1]))) < 5e-5, i
+        assert float(dq.dist(jnp.asarray(a["pose_trace"][i, s - 1]), mjx_arm.dh_fk(drawn, q[s - 1]))) < 5e-5, i
         for t in (s, int(a["steps"][i]) - 1):  # the first primitive on the changed arm, and the last
             want = changed_pose(cfg, q[t], a["link_scale"][i])
             assert float(dq.dist(jnp.asarray(a["pose_trace"][i, t]), want)) < 5e-5, (i, t)

@@ -8,10 +8,13 @@ import mujoco
 import numpy as np
 import pytest
 
-from kmfdq import arm, dq, primitives, quat, registry, results, rollout
+from kmfdq.sim import mjx_arm, primitives
+from kmfdq.algebra import dq, quat
+from kmfdq.controllers import registry
+from kmfdq.harness import results, rollout
 from kmfdq.config import ControllerConfig, Primitive, SweepConfig
-from kmfdq.controller import from_tangent, kmfdq
-from kmfdq.robot import Arm
+from kmfdq.controllers.kmf_dq import from_tangent, kmfdq
+from kmfdq.sim.arm import Arm
 
 from support import ambient_dtype
 
@@ -22,14 +25,14 @@ PRIM = Primitive()
 def gravity_torque(desc: Arm, q: np.ndarray) -> np.ndarray:
     """The joint torques that hold the arm still at q (MuJoCo's inverse dynamics): the oracle the
     model-free scheme never sees."""
-    m = mujoco.MjModel.from_xml_string(arm.mjcf(desc))
+    m = mujoco.MjModel.from_xml_string(mjx_arm.mjcf(desc))
     d = mujoco.MjData(m)
-    return np.array([arm.gravity_torque(m, d, qi) for qi in np.atleast_2d(q)])
+    return np.array([mjx_arm.gravity_torque(m, d, qi) for qi in np.atleast_2d(q)])
 
 
 @pytest.fixture(scope="module")
 def model():
-    return arm.build(PAPER, ambient_dtype())[1]
+    return mjx_arm.build(PAPER, ambient_dtype())[1]
 
 
 @pytest.fixture(scope="module")
@@ -38,9 +41,9 @@ def execute(model):
     pose, the pose after, the joint angles after)."""
 
     def one(q, tau, act):
-        start = arm.reset(model, q)
+        start = mjx_arm.reset(model, q)
         after = primitives.execute(model, start, tau, PRIM, PAPER.timestep, act)
-        return arm.observe(start), arm.observe(after), after.qpos
+        return mjx_arm.observe(start), mjx_arm.observe(after), after.qpos
 
     return jax.jit(jax.vmap(one))
 
@@ -58,7 +61,7 @@ def test_the_gravity_torque_holds_the_arm_and_no_torque_lets_it_sag(model, execu
     assert np.max(np.asarray(dq.dist(held, start))) < 1e-4
     assert np.min(np.asarray(dq.dist(sag, start))) > 0.05
 
-    rest = jax.jit(jax.vmap(lambda q, h, s: arm.observe(primitives.rest(model, arm.reset(model, q), h, s, PRIM,
+    rest = jax.jit(jax.vmap(lambda q, h, s: mjx_arm.observe(primitives.rest(model, mjx_arm.reset(model, q), h, s, PRIM,
                                                                           PAPER.timestep)), (0, 0, None)),
                    static_argnums=2)
     still = np.asarray(dq.dist(rest(jnp.asarray(q, dtype), jnp.asarray(g, dtype), 1.0), start))
@@ -74,7 +77,7 @@ def test_a_look_phase_brakes_each_joint_by_its_own_factor(model):
     hold, the heavily braked creep being its torque over its damping."""
     dtype = ambient_dtype()
     q = jnp.asarray(np.random.default_rng(1).uniform(-1.5, 1.5, (4, 3)), dtype)
-    rest = jax.jit(jax.vmap(lambda q, b: primitives.rest(model, arm.reset(model, q), jnp.zeros(3, dtype), PRIM.look,
+    rest = jax.jit(jax.vmap(lambda q, b: primitives.rest(model, mjx_arm.reset(model, q), jnp.zeros(3, dtype), PRIM.look,
                                                          PRIM, PAPER.timestep, PRIM.brake_damping * b).qpos,
                             (0, None)))
     one = np.asarray(rest(q, jnp.ones(3, dtype)) - q)[:, 2]
@@ -172,7 +175,7 @@ def test_on_the_mjx_arm_the_looks_find_the_gravity_torque_without_the_model():
     the pose the arm is at, which the controller never saw (joint 3, which carries the load, within 0.03
     N·m). The braked lag makes the unloaded joints' corrections overshoot, so they converge over several
     primitives rather than one."""
-    from kmfdq import sweep, trials
+    from kmfdq.harness import sweep, trials
 
     cfg = small_gravity_cfg("learned")
     ctrl = registry.build("kmfdq", cfg)

@@ -8,7 +8,10 @@ import numpy as np
 import pytest
 import yaml
 
-from kmfdq import config, errors, grid, registry, study, sweep
+from kmfdq import config, errors
+from kmfdq.studies import grids, study
+from kmfdq.controllers import registry
+from kmfdq.harness import sweep
 from support import SMALL, TRAJECTORY
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -18,18 +21,18 @@ import robustness  # noqa: E402
 
 def test_product_and_zip_expand_and_each_cell_is_a_validated_config():
     data = {**SMALL, "grid": {"axes": {"controller.sigma": [0.01, 0.02], "controller.k": [2, 3, 4]}}}
-    cells = grid.cells(data)
+    cells = grids.cells(data)
     assert len(cells) == 6 and len({c.id for c in cells}) == 6
     assert [(c.config.controller.sigma, c.config.controller.k) for c in cells][:3] == [(0.01, 2), (0.01, 3), (0.01, 4)]
     assert cells[4].settings == {"controller.sigma": 0.02, "controller.k": 3}
     assert all(c.config.trials.n == SMALL["trials"]["n"] for c in cells)  # the rest of the config is kept
-    zipped = grid.cells({**SMALL, "grid": {"mode": "zip", "axes": {"controller.sigma": [0.01, 0.02],
+    zipped = grids.cells({**SMALL, "grid": {"mode": "zip", "axes": {"controller.sigma": [0.01, 0.02],
                                                                    "controller.k": [3, 4]}}})
     assert [(c.config.controller.sigma, c.config.controller.k) for c in zipped] == [(0.01, 3), (0.02, 4)]
 
 
 def test_set_on_the_command_line_overrides_and_adds_axes():
-    cells = grid.cells(SMALL, ["seed=7", "controller.k=3,4", "arm.tool=[0,0,0.1],[0,0,0.2]"])
+    cells = grids.cells(SMALL, ["seed=7", "controller.k=3,4", "arm.tool=[0,0,0.1],[0,0,0.2]"])
     assert len(cells) == 4 and all(c.config.seed == 7 for c in cells)
     assert {c.config.arm.tool for c in cells} == {(0.0, 0.0, 0.1), (0.0, 0.0, 0.2)}
 
@@ -50,18 +53,18 @@ def test_set_on_the_command_line_overrides_and_adds_axes():
 ])
 def test_bad_grids_are_config_errors_naming_the_key(spec, sets, match):
     with pytest.raises(errors.ConfigError, match=match):
-        grid.cells({**SMALL, "grid": spec}, sets)
+        grids.cells({**SMALL, "grid": spec}, sets)
 
 
 def test_a_grid_runs_each_cell_as_its_own_study(tmp_path, capsys):
-    path = tmp_path / "grid.yaml"
+    path = tmp_path / "grids.yaml"
     # The budget is a traced setting, so the two cells run as one rollout of the SMALL programs.
     path.write_text(yaml.safe_dump({**SMALL, "grid": {"axes": {"trials.budget": [10, 30]}}}))
     rows = robustness.main(["--config", str(path), "--out", str(tmp_path / "out")])
     out = tmp_path / "out"
-    assert list(rows) == [c.id for c in grid.cells(config.read(path))]
-    saved = json.loads((out / "grid.json").read_text())
-    assert saved.keys() == rows.keys() and (out / "grid.md").is_file() and (out / "grid.png").is_file()
+    assert list(rows) == [c.id for c in grids.cells(config.read(path))]
+    saved = json.loads((out / "grids.json").read_text())
+    assert saved.keys() == rows.keys() and (out / "grids.md").is_file() and (out / "grids.png").is_file()
     short, full = (saved[k]["metrics"] for k in rows)
     assert short["budget"] == 10 and full["budget"] == 30
     assert short["success_rate"] <= full["success_rate"]
@@ -83,7 +86,7 @@ def test_cells_differing_in_traced_settings_share_one_rollout_and_one_compiled_p
     Here every cell's trials are those of its plain study, bit for bit (in general only up to float32
     round-off from the lane positions a trial gets: README, Reproducibility)."""
     axes = {"controller.sigma": [0.01, 0.03], "controller.surprise_ratio": [2.0, 0.5], "controller.reexplore_max": [4]}
-    cells = grid.cells({**SMALL, "grid": {"axes": axes}})
+    cells = grids.cells({**SMALL, "grid": {"axes": axes}})
     runs = study.grid({**SMALL, "grid": {"axes": axes}}, progress=False)
     ids = [c.id for c in cells]
     assert all(r.metrics["provenance"]["rollout"] == ids for r in runs.values())
@@ -107,7 +110,7 @@ def test_cells_differing_in_the_arms_numbers_share_one_program_and_each_arm_is_i
     axes = {"arm.damping": [0.05, 0.5], "arm.link_masses": [[1.0, 1.0, 1.0], [1.0, 2.0, 0.5]],
             "primitive.brake_damping": [50.0, 20.0]}
     data = {**SMALL, "grid": {"mode": "zip", "axes": axes}}
-    cells = grid.cells(data)
+    cells = grids.cells(data)
     runs = study.grid(data, progress=False)
     assert all(r.metrics["provenance"]["rollout"] == [c.id for c in cells] for r in runs.values())
     fam = registry.family("kmfdq", cells[0].config)

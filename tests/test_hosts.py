@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from kmfdq import hosts, study
+from kmfdq.harness import processes
+from kmfdq.studies import study
 
 from support import SMALL
 
@@ -20,7 +21,7 @@ CONTROLLER = "kmf_linear"
 
 def test_blocks_cover_the_trials_once_in_order():
     for n, procs in ((8, 2), (8, 3), (100, 7), (5, 5)):
-        blocks = [hosts.block(n, procs, i) for i in range(procs)]
+        blocks = [processes.block(n, procs, i) for i in range(procs)]
         assert [lo for lo, _ in blocks] == [sum(s for _, s in blocks[:i]) for i in range(procs)]
         assert sum(s for _, s in blocks) == n and all(s >= 1 for _, s in blocks)
 

@@ -1,4 +1,4 @@
-"""The model-based baseline (kmfdq.model_based) on the nominal arm: IK, inertia, one planned primitive,
+"""The model-based baseline (kmfdq.controllers.model_based) on the nominal arm: IK, inertia, one planned primitive,
 edge cases, and a small study.
 
 The one-step checks run the study's own programs (``rollout.make_rollout`` of the small config
@@ -11,8 +11,12 @@ import mujoco
 import numpy as np
 import pytest
 
-from kmfdq import arm, config, registry, rollout, study, sweep
-from kmfdq import model_based as mb
+from kmfdq.sim import mjx_arm
+from kmfdq import config
+from kmfdq.controllers import registry
+from kmfdq.harness import rollout, sweep
+from kmfdq.studies import study
+from kmfdq.controllers import model_based as mb
 from kmfdq.config import SweepConfig
 
 from support import SMALL, ambient_dtype  # the harness tests' small study: shared programs
@@ -67,7 +71,7 @@ def test_ik_recovers_the_joint_angles_of_a_pose(step):
 
 def test_mass_matrix_equals_native_mujoco():
     dtype = ambient_dtype()
-    mj_model, model = arm.build(CFG.arm, dtype)
+    mj_model, model = mjx_arm.build(CFG.arm, dtype)
     got = np.asarray(jax.jit(jax.vmap(lambda q: mb.mass_matrix(model, q)))(jnp.asarray(Q, dtype)))
     data = mujoco.MjData(mj_model)
     for q, m in zip(Q, got):

@@ -1,4 +1,4 @@
-"""Tests of kmfdq.quat: pytransform3d oracles, properties, float32 accuracy, gradients, batching.
+"""Tests of kmfdq.algebra.quat: pytransform3d oracles, properties, float32 accuracy, gradients, batching.
 
 Quaternions are (..., 4) = [w, x, y, z]. Ops are jitted once at module level and called with fixed
 shapes; the float64 oracle comparisons run under ``jax.enable_x64(True)`` in-process, so they run
@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import pytransform3d.batch_rotations as pbr
 import pytransform3d.rotations as pr
 
-from kmfdq import quat
+from kmfdq.algebra import quat
 from support import check_derivatives as _check_derivatives
 
 ORACLE_TOL = 1e-12

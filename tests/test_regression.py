@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from kmfdq.regression import DQRegResult, dqreg, initial_guess
+from kmfdq.algebra.regression import DQRegResult, dqreg, initial_guess
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 import bench_regression as ref  # noqa: E402

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from kmfdq.regression import dqreg
+from kmfdq.algebra.regression import dqreg
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 import bench_regression as ref  # noqa: E402

@@ -9,24 +9,24 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from kmfdq.sim import mjx
+from kmfdq.sim.engine import mjx
 
-from kmfdq import arm, robot
-from kmfdq import primitives as P
-from kmfdq.robot import DH
+from kmfdq.sim import mjx_arm, arm
+from kmfdq.sim import primitives as P
+from kmfdq.sim.arm import DH
 from support import native_rollout
 
 PRIM = P.Primitive()
 _ROWS = [DH(0.3, 0.1, 90.0, 20.0), DH(0.4, 0.0, -90.0, -35.0), DH(0.2, 0.15, 45.0, 60.0), DH(0.1, 0.05, 0.0, 10.0)]
-ARMS = {name: robot.Arm(preset=name) for name in robot.PRESETS} | {
-    "offsets_standard": robot.Arm(dh=_ROWS, link_masses=[1.0, 0.8, 0.6, 0.4], torque_limit=5.0,
+ARMS = {name: arm.Arm(preset=name) for name in arm.PRESETS} | {
+    "offsets_standard": arm.Arm(dh=_ROWS, link_masses=[1.0, 0.8, 0.6, 0.4], torque_limit=5.0,
                                   tool=[0.05, 0.02, 0.1]),
-    "offsets_modified": robot.Arm(dh=_ROWS, convention="modified", link_masses=[1.0, 0.8, 0.6, 0.4],
+    "offsets_modified": arm.Arm(dh=_ROWS, convention="modified", link_masses=[1.0, 0.8, 0.6, 0.4],
                                   torque_limit=5.0, tool=[0.05, 0.02, 0.1]),
 }
 
 
-def dh_reference(a: robot.Arm, q: np.ndarray) -> np.ndarray:
+def dh_reference(a: arm.Arm, q: np.ndarray) -> np.ndarray:
     """The end effector's 4×4 pose by the textbook DH matrices (float64), written out independently."""
     t = np.eye(4)
     for row, qi in zip(a.dh, q):
@@ -51,7 +51,7 @@ def rotation_angle(r1: np.ndarray, r2: np.ndarray) -> float:
     return float(np.arcsin(min(1.0, np.linalg.norm(v))))
 
 
-def random_q(a: robot.Arm, count: int, seed: int = 0) -> np.ndarray:
+def random_q(a: arm.Arm, count: int, seed: int = 0) -> np.ndarray:
     lo, hi = a.range_rad.T
     return np.random.default_rng(seed).uniform(lo, hi, (count, a.n))
 
@@ -59,11 +59,11 @@ def random_q(a: robot.Arm, count: int, seed: int = 0) -> np.ndarray:
 @pytest.mark.parametrize("name", sorted(ARMS))
 def test_fk_matches_independent_dh(name, record_metric):
     a = ARMS[name]
-    mj_model, model = arm.build(a)
+    mj_model, model = mjx_arm.build(a)
     qs = random_q(a, 16)
     kin = jax.jit(jax.vmap(lambda q: mjx.kinematics(model, mjx.make_data(model).replace(qpos=q))))
     data = kin(jnp.asarray(qs, model.body_pos.dtype))
-    rot_dh, pos_dh = jax.jit(lambda q: arm.dh_fk_matrix(a, q))(jnp.asarray(qs, model.body_pos.dtype))
+    rot_dh, pos_dh = jax.jit(lambda q: mjx_arm.dh_fk_matrix(a, q))(jnp.asarray(qs, model.body_pos.dtype))
     native = mujoco.MjData(mj_model)
     worst = np.zeros(4)
     for i, q in enumerate(qs):
@@ -80,14 +80,14 @@ def test_fk_matches_independent_dh(name, record_metric):
             worst[2 * j + 1] = max(worst[2 * j + 1], rotation_angle(r.astype(np.float64), ref[:3, :3]))
     record_metric("MJX FK vs reference DH, every arm (m)", worst[0], 1e-5)
     record_metric("MJX FK vs reference DH, every arm (rad)", worst[1], 1e-5)
-    record_metric("arm.dh_fk vs reference DH, every arm (m)", worst[2], 1e-5)
-    record_metric("arm.dh_fk vs reference DH, every arm (rad)", worst[3], 1e-5)
+    record_metric("mjx_arm.dh_fk vs reference DH, every arm (m)", worst[2], 1e-5)
+    record_metric("mjx_arm.dh_fk vs reference DH, every arm (rad)", worst[3], 1e-5)
     assert np.all(worst <= 1e-5), worst
 
 
 def test_presets_are_the_published_arms():
     """Spot checks of the zero pose against the manufacturers' figures."""
-    zero = {name: dh_reference(ARMS[name], np.zeros(ARMS[name].n))[:3, 3] for name in robot.PRESETS}
+    zero = {name: dh_reference(ARMS[name], np.zeros(ARMS[name].n))[:3, 3] for name in arm.PRESETS}
     np.testing.assert_allclose(zero["paper3"], [1.5, 0, 0], atol=1e-12)
     np.testing.assert_allclose(zero["planar2"], [1.0, 0, 0], atol=1e-12)
     # UR5e at zero: x = a2 + a3, y = −(d4 + d6), z = d1 − d5
@@ -98,7 +98,7 @@ def test_presets_are_the_published_arms():
     assert ARMS["panda"].torque_limit == (87, 87, 87, 87, 12, 12, 12)
 
 
-def _one_primitive(a: robot.Arm, seed: int):
+def _one_primitive(a: arm.Arm, seed: int):
     """A start within the ranges and a primitive at 30–60 % of each joint's limit, both signs."""
     rng = np.random.default_rng(seed)
     q0 = random_q(a, 1, seed)[0]
@@ -119,13 +119,13 @@ LIMITED = {
 
 @pytest.fixture(scope="module")
 def execute():
-    return jax.jit(lambda m, q, t, dt: P.execute(m, arm.reset(m, q), t, PRIM, dt), static_argnames="dt")
+    return jax.jit(lambda m, q, t, dt: P.execute(m, mjx_arm.reset(m, q), t, PRIM, dt), static_argnames="dt")
 
 
-@pytest.mark.parametrize("name", sorted(robot.PRESETS) + sorted(LIMITED))
+@pytest.mark.parametrize("name", sorted(arm.PRESETS) + sorted(LIMITED))
 def test_mjx_matches_native_primitive(name, execute, record_metric):
     a = ARMS.get(name) or LIMITED[name]
-    _, model = arm.build(a)
+    _, model = mjx_arm.build(a)
     q0, tau = _one_primitive(a, seed=len(name))
     data = execute(model, jnp.asarray(q0, model.body_pos.dtype), jnp.asarray(tau, model.body_pos.dtype), a.timestep)
     _, d = native_rollout(a, q0, tau, PRIM)
@@ -160,16 +160,16 @@ def test_batch_of_differing_arms_matches_each_native_model(execute, record_metri
     rng = np.random.default_rng(3)
     scale = rng.uniform(0.7, 1.3, (4, a.n))
     masses = np.asarray(a.link_masses) * rng.uniform(0.6, 1.4, (4, a.n))
-    _, model = arm.build(a)
+    _, model = mjx_arm.build(a)
     dtype = model.body_pos.dtype
-    bm, axes = arm.instances(model, a, arm.Variation(jnp.asarray(scale, dtype), jnp.asarray(masses, dtype)))
+    bm, axes = mjx_arm.instances(model, a, mjx_arm.Variation(jnp.asarray(scale, dtype), jnp.asarray(masses, dtype)))
     q0, tau = zip(*(_one_primitive(a, seed) for seed in range(4)))
-    run = jax.jit(jax.vmap(lambda m, q, t: P.execute(m, arm.reset(m, q), t, PRIM, a.timestep), in_axes=(axes, 0, 0)))
+    run = jax.jit(jax.vmap(lambda m, q, t: P.execute(m, mjx_arm.reset(m, q), t, PRIM, a.timestep), in_axes=(axes, 0, 0)))
     data = run(bm, jnp.asarray(np.stack(q0), dtype), jnp.asarray(np.stack(tau), dtype))
     for i in range(4):
-        actual = dataclasses.replace(robot.scaled(a, scale[i]), link_masses=tuple(masses[i]))
+        actual = dataclasses.replace(arm.scaled(a, scale[i]), link_masses=tuple(masses[i]))
         m, d = native_rollout(actual, q0[i], tau[i], PRIM)
-        for name in arm.INSTANCE_FIELDS:
+        for name in mjx_arm.INSTANCE_FIELDS:
             np.testing.assert_allclose(np.asarray(getattr(bm, name)[i]), getattr(m, name), rtol=1e-5, atol=1e-6)
         pos = np.abs(np.asarray(data.site_xpos[i, 0]) - d.site_xpos[0]).max()
         record_metric("batch of 4 differing arms vs own native ee position (m)", pos, 1e-4)

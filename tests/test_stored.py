@@ -1,4 +1,4 @@
-"""Stored programs (``kmfdq.stored``): a program exported once is served from its file by every later
+"""Stored programs (``kmfdq._runtime.stored``): a program exported once is served from its file by every later
 wrapper, with the same results, pytrees, PRNG keys and donation as the jitted function."""
 
 from typing import NamedTuple
@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from kmfdq import stored
+from kmfdq._runtime import stored
 
 
 class Pair(NamedTuple):
@@ -78,7 +78,7 @@ def test_an_entry_point_keeps_the_compilation_cache_its_process_already_uses(mon
     """``compile_cache.enable()`` without a path (what the experiments call) leaves a cache this process
     set, as the test session's: before, a study run in-process moved every later compile to
     ~/.cache/kmfdq/jax, and stored programs with it; a path or $JAX_COMPILATION_CACHE_DIR still wins."""
-    from kmfdq import compile_cache
+    from kmfdq._runtime import compile_cache
 
     before = jax.config.jax_compilation_cache_dir
     assert before

@@ -9,8 +9,11 @@ import numpy as np
 import pytest
 import yaml
 
-from kmfdq import config, dq, errors, results, study, sweep, trials
-from kmfdq.controller import Controller, Decision, kmfdq
+from kmfdq import config, errors
+from kmfdq.algebra import dq
+from kmfdq.harness import results, sweep, trials
+from kmfdq.studies import study
+from kmfdq.controllers.kmf_dq import Controller, Decision, kmfdq
 
 ROOT = Path(__file__).resolve().parents[1]
 import sys
@@ -125,7 +128,8 @@ def test_finished_trials_are_not_stepped(hundred):
 def test_a_study_of_any_size_calls_programs_of_one_shape():
     """The device holds the trials in blocks of one lane batch: studies of 8 and of 20 trials call each
     program with the same shapes (a grid's cells together compile nothing a cell alone did not)."""
-    from kmfdq import registry, rollout
+    from kmfdq.controllers import registry
+    from kmfdq.harness import rollout
 
     rollout.make_rollout.cache_clear()  # the programs' own count of the shapes they were called with
     cfgs = [config.from_dict(config.SweepConfig, {**TINY, "trials": {**TINY["trials"], "n": n}}) for n in (8, 20)]
@@ -208,9 +212,10 @@ def test_python_entry_point_writes_a_run_directory(tmp_path, small_run):
 
 
 def test_a_study_in_a_fresh_process_takes_its_programs_from_the_background_prefetch(small_run):
-    """What a new process does (``kmfdq.warm``): the CLI starts loading the study's stored programs, as the
+    """What a new process does (``kmfdq.harness.prefetch``): the CLI starts loading the study's stored programs, as the
     index names them, before the study needs them; the study takes them and its results are unchanged."""
-    from kmfdq import rollout, stored, warm
+    from kmfdq.harness import rollout, prefetch
+    from kmfdq._runtime import stored
 
     cfg_path, out, m = small_run
     cfg = config.load(cfg_path)
@@ -221,17 +226,17 @@ def test_a_study_in_a_fresh_process_takes_its_programs_from_the_background_prefe
     rollout.make_rollout.cache_clear()
     stored._LOADED.clear()
     before = set(stored._AHEAD)
-    assert {"run_chunk", "take", "put", "start", "summary"} <= warm.prefetch(cfg)
+    assert {"run_chunk", "take", "put", "start", "summary"} <= prefetch.prefetch(cfg)
     ahead = {p.name.split("-")[0]: p for p in set(stored._AHEAD) - before}
     assert {"run_chunk", "take", "put", "start", "summary"} <= set(ahead)
-    warm.prefetch(cfg)  # again: nothing loads twice
+    prefetch.prefetch(cfg)  # again: nothing loads twice
     assert {p.name.split("-")[0]: p for p in set(stored._AHEAD) - before} == ahead
     r = sweep.run(cfg)
     assert not set(ahead.values()) & set(stored._AHEAD)  # all taken by the study
     with np.load(out / "arrays.npz") as a:
         for k in ("done_step", "final_dist", "dist_trace", "tau_trace"):
             np.testing.assert_array_equal(r[k], a[k])
-    warm.prefetch(cfg)  # loaded in this process: not prefetched again
+    prefetch.prefetch(cfg)  # loaded in this process: not prefetched again
     assert not set(ahead.values()) & set(stored._AHEAD)
 
 
@@ -239,7 +244,8 @@ SHARDED = """
 import json, sys
 sys.path.insert(0, {root!r})
 import jax
-from kmfdq import config, sweep
+from kmfdq import config
+from kmfdq.harness import sweep
 assert len(jax.devices()) == 2, jax.devices()
 r = sweep.run(config.from_dict(config.SweepConfig, json.loads({cfg!r})))
 print(json.dumps({{k: r[k].tolist() for k in {keys!r}}}))

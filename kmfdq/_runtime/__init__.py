@@ -1,0 +1,1 @@
+"""Private runtime machinery: XLA flags, the persistent compile cache and stored programs."""

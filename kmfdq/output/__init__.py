@@ -1,0 +1,1 @@
+"""The output layer: run directories, provenance, printed reports and figures."""
