@@ -1,13 +1,10 @@
 # The adaptation scenarios of configs/adaptation.yaml on the UR5e (its settings as in
 # configs/arms/ur5e.yaml): 100 trials, a budget of 150 primitives, each scenario a study per controller.
-# `python experiments/adaptation.py --config configs/adaptation_ur5e.yaml --out DIR`
-seed: 0
+#   kmfdq adapt configs/adaptation_ur5e.yaml --out runs/adaptation_ur5e
 trials:
-  n: 100
   budget: 150
 arm:
   preset: ur5e
-  joint_limits: false
 controller:
   memory: 256                 # ≥ initial_explore + budget + reexplore_max
   explore_scale: 0.03
@@ -23,4 +20,4 @@ scenarios:
     events: [{at: 15, joint_offset_deg: [0.0, 35.0, 0.0, 0.0, 0.0, 0.0]}]
   - name: camera
     observation: {noise_position_mm: 1.0, noise_orientation_deg: 0.5}
-    set: [controller.confirm=2]
+    set: [task.confirm=2]

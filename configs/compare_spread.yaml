@@ -1,50 +1,10 @@
-# The comparison of configs/compare.yaml on arms that differ from the nominal one: each trial's link
-# lengths are drawn within ±30 % of the nominal; no controller is told, and model_based keeps the nominal model.
-seed: 0
+# The comparison on arms the controllers were not told about: each trial's link lengths ×(1 ± 0.3);
+# model_based keeps the nominal lengths.
+#   kmfdq compare configs/compare_spread.yaml --out runs/compare_spread
 trials:
-  n: 100
-  budget: 100                 # primitives; success_rate counts exploration too
   start_low_deg: [-180, -150, -150]
   start_high_deg: [180, 150, 150]
   target_low_deg: [-180, -150, -150]
   target_high_deg: [180, 150, 150]
-  target_offset_deg: null     # null: targets independent of starts; a number: start ± offset per joint
 arm:
-  preset: paper3              # the paper's 3-DOF arm (Table 1); presets and DH tables: kmfdq/robot.py
-  link_masses: [1.0, 1.0, 1.0]
-  damping: 0.05
-  torque_limit: 10.0          # |b_j| ≤ 10 N·m
-  gravity: false
-  timestep: 0.002
-  link_length_spread: 0.3     # each trial's arm: lengths ×(1 ± 0.3); model_based keeps the nominal lengths above
-  link_mass_spread: 0.0
-primitive:
-  duration: 0.3               # square wave d_p (eq. 18)
-  brake: 0.1                  # settling: joint damping raised for this long, no joint sensing
-  brake_damping: 50.0
-controller:
-  k: 4
-  sigma: 0.01                 # termination accuracy on DQdist
-  step_cap: 0.1                # ScLERP sub-goal at most this DQdist away (the sequential reference used 0.05)
-  final_cap: 0.03              # the last step starts at most this far from the target (beyond the paper)
-  memory: 160
-  initial_explore: 8
-  explore_scale: 0.1          # exploratory torques uniform in ±0.1·limit (±1 N·m)
-  reexplore_count: 2
-  reexplore_max: 40
-  surprise_ratio: 2.0         # re-explore when dist(anticipated, achieved) > ratio·|anticipated| (reference: 0.5)
-  surprise_min: 0.005         # ... and > this
-  regression:
-    max_iter: 100
-    tol: null                 # null: 4·eps of the dtype (the objective's round-off level)
-run:
-  chunk: 10                   # primitives per jitted chunk; finished trials are packed out between chunks
-  lanes: 16                   # trials each device steps together (on a GPU: thousands)
-baselines:
-  broyden:
-    damping: 0.001            # damped pseudo-inverse of the Jacobian estimate: λ² = damping·tr(ĴᵀĴ)/n
-  model_based:                # knows the nominal arm above (not a trial's spread), sees only poses
-    ik_iters: 20
-    ik_starts: 16
-    shoot: 2                  # torque corrections per step by simulating the nominal arm
-controllers: [kmfdq, broyden, kmf_linear, model_based]
+  link_length_spread: 0.3

@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> dict:
         warm_s = command(paths[0], tmp / "warm", env)  # fills the cache with every program the study uses
         grid_s = command(Path(args.config), tmp / "grid", env)
         cell_s = [command(p, tmp / f"c{i}", env) for i, p in enumerate(paths)]
-        rows = json.loads((tmp / "grid" / "grids.json").read_text())
+        rows = json.loads((tmp / "grid" / "grid.json").read_text())
         rollouts = {tuple(r["metrics"]["provenance"]["rollout"]) for r in rows.values()}
         equal = []
         for i, cell in enumerate(cells):

@@ -1,40 +1,24 @@
-"""Controllers compared on identical trials (a thin CLI over ``kmfdq.compare``).
+"""Controllers compared on identical trials (``kmfdq compare``).
 
     python experiments/compare.py --config configs/compare.yaml --out runs/compare
 
-Writes ``<out>/<controller>/`` run directories, ``compare.json``, ``compare.md`` and ``compare.png``.
+A thin wrapper kept for the command users know: the same as ``kmfdq compare configs/compare.yaml --out runs/compare``
+(every option of ``kmfdq compare --help``; the config defaults to configs/compare.yaml).
 """
 
 from __future__ import annotations
 
 import sys
 
-from kmfdq.cli import common as cli
-from kmfdq._runtime import xla_flags
+from kmfdq.cli import common
+from kmfdq.cli import main as kmfdq_cli
 
 
 def main(argv: list[str] | None = None) -> dict:
-    args = cli.study_parser(__doc__, "configs/compare.yaml", "compare").parse_args(argv)
-
-    import time
-
-    from kmfdq._runtime import compile_cache
-    from kmfdq import config
-    from kmfdq.output import report, rundir
-    from kmfdq.studies import study
-
-    cfg = study.load(args.config, config.CompareConfig)  # validated before any JAX work
-    compile_cache.enable()
-    t0 = time.perf_counter()
-    out = args.out or rundir.default("compare")
-    runs = study.compare(cfg, out=out, overwrite=args.overwrite)
-    metrics = {k: r.metrics for k, r in runs.items()}
-    print(report.compare_table(metrics))
-    print(f"wall time {time.perf_counter() - t0:.1f} s for {len(runs)} controllers (compile included); "
-          f"output: {out}")
-    return metrics
+    argv = sys.argv[1:] if argv is None else list(argv)
+    given = any(a == "--config" or a.startswith("--config=") for a in argv)
+    return kmfdq_cli.main(["compare", *argv] if given else ["compare", "--config", "configs/compare.yaml", *argv])
 
 
 if __name__ == "__main__":
-    xla_flags.apply(sys.argv)
-    cli.run(main)
+    common.run(main)

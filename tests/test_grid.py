@@ -57,14 +57,14 @@ def test_bad_grids_are_config_errors_naming_the_key(spec, sets, match):
 
 
 def test_a_grid_runs_each_cell_as_its_own_study(tmp_path, capsys):
-    path = tmp_path / "grids.yaml"
+    path = tmp_path / "grid.yaml"
     # The budget is a traced setting, so the two cells run as one rollout of the SMALL programs.
     path.write_text(yaml.safe_dump({**SMALL, "grid": {"axes": {"trials.budget": [10, 30]}}}))
     rows = robustness.main(["--config", str(path), "--out", str(tmp_path / "out")])
     out = tmp_path / "out"
     assert list(rows) == [c.id for c in grids.cells(config.read(path))]
-    saved = json.loads((out / "grids.json").read_text())
-    assert saved.keys() == rows.keys() and (out / "grids.md").is_file() and (out / "grids.png").is_file()
+    saved = json.loads((out / "grid.json").read_text())
+    assert saved.keys() == rows.keys() and (out / "grid.md").is_file() and (out / "grid.png").is_file()
     short, full = (saved[k]["metrics"] for k in rows)
     assert short["budget"] == 10 and full["budget"] == 30
     assert short["success_rate"] <= full["success_rate"]

@@ -1,12 +1,7 @@
-# The default controller on the paper3 preset (kmfdq/robot.py): 100 trials, a budget of 150 primitives.
+# The default controller on the paper3 preset (kmfdq/sim/arm.py): 100 trials, a budget of 150 primitives.
 # Starts and targets are drawn within the preset's joint ranges (enforced only with joint_limits: true);
 # k and the initial exploration follow the joint count n (k = n + 1, 2·(n + 1) exploratory primitives).
-seed: 0
 trials:
-  n: 100
   budget: 150
-arm:
-  preset: paper3
-  joint_limits: false
 controller:
   memory: 256                 # ≥ initial_explore + budget + reexplore_max

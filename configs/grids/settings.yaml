@@ -1,7 +1,7 @@
-# The README's settings table as one grid: the default study (configs/robustness.yaml, copied below)
+# The settings table of docs/studies.md as one grid: the default study (configs/robustness.yaml's settings, as below)
 # with the sub-goal cap, the surprise rule and the last short step swept together (mode zip: the
 # i-th value of each axis makes cell i). Run it with
-#   python experiments/robustness.py --config configs/grids/settings.yaml --out runs/grids/settings
+#   kmfdq run configs/grids/settings.yaml --out runs/grids/settings
 grid:
   mode: zip
   axes:
@@ -11,43 +11,10 @@ grid:
     controller.surprise_ratio: [0.5,      2.0,       2.0,       2.0,       2.0]
     controller.reexplore_max:  [40,       0,         0,         40,        40]
     controller.final_cap:      [0.0,      0.0,       0.0,       0.0,       0.03]
-seed: 0
 trials:
-  n: 100
-  budget: 100                 # primitives; success_rate counts exploration too
   start_low_deg: [-180, -150, -150]
   start_high_deg: [180, 150, 150]
   target_low_deg: [-180, -150, -150]
   target_high_deg: [180, 150, 150]
-  target_offset_deg: null     # null: targets independent of starts; a number: start ± offset per joint
-arm:
-  preset: paper3              # the paper's 3-DOF arm (Table 1); presets and DH tables: kmfdq/robot.py
-  link_masses: [1.0, 1.0, 1.0]
-  damping: 0.05
-  torque_limit: 10.0          # |b_j| ≤ 10 N·m
-  gravity: false
-  timestep: 0.002
-  link_length_spread: 0.0     # per-trial relative spread; the controller is never told
-  link_mass_spread: 0.0
-primitive:
-  duration: 0.3               # square wave d_p (eq. 18)
-  brake: 0.1                  # settling: joint damping raised for this long, no joint sensing
-  brake_damping: 50.0
 controller:
-  k: 4
-  sigma: 0.01                 # termination accuracy on DQdist
-  step_cap: 0.1                # ScLERP sub-goal at most this DQdist away (the sequential reference used 0.05)
-  final_cap: 0.03              # the last step starts at most this far from the target (beyond the paper)
-  memory: 160
-  initial_explore: 8
-  explore_scale: 0.1          # exploratory torques uniform in ±0.1·limit (±1 N·m)
-  reexplore_count: 2
-  reexplore_max: 40
-  surprise_ratio: 2.0         # re-explore when dist(anticipated, achieved) > ratio·|anticipated| (reference: 0.5)
-  surprise_min: 0.005         # ... and > this
-  regression:
-    max_iter: 100
-    tol: null                 # null: 4·eps of the dtype (the objective's round-off level)
-run:
-  chunk: 10                   # primitives per jitted chunk; finished trials are packed out between chunks
-  lanes: 16                   # trials each device steps together (on a GPU: thousands)
+  memory: 160                 # one memory size for every cell (with reexplore_max 0 the derived one is 128)

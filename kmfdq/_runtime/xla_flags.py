@@ -1,6 +1,12 @@
-"""XLA's CPU flags, which must be set before JAX starts: code generation, and ``--host-devices N``.
+"""XLA's CPU flags, which must be set before JAX's backend starts: code generation, and ``--host-devices N``.
 
-``cpu_codegen`` (applied by ``import kmfdq``): XLA's newer CPU fusion emitters turned off. With them,
+``import kmfdq`` sets nothing. The ``kmfdq`` command, the scripts in ``experiments/`` and ``kmfdq.run``
+(and its siblings) call :func:`apply_if_unstarted`, which sets the code-generation flag below only if
+JAX's backend has not started yet and neither the user (a ``--xla_cpu_use_fusion_emitters`` of their own
+in XLA_FLAGS, which wins) nor ``KMFDQ_XLA_FLAGS=0`` says otherwise; a study's provenance records the
+XLA_FLAGS it ran with.
+
+``cpu_codegen``: XLA's newer CPU fusion emitters turned off. With them,
 MJX's steps of the 6- and 7-joint arms run orders of magnitude slower, the paper arm's barely
 (``experiments/bench_codegen.py`` measures it; figures in the README). Setting the flag yourself
 (``--xla_cpu_use_fusion_emitters=true`` in XLA_FLAGS) wins.
@@ -39,6 +45,22 @@ def _add_flag(flag: str, value) -> None:
 def cpu_codegen() -> None:
     """Adds ``--xla_cpu_use_fusion_emitters=false`` to XLA_FLAGS unless it is there already (see above)."""
     _add_flag(CODEGEN_FLAG, "false")
+
+
+def apply_if_unstarted() -> bool:
+    """Sets the code-generation flag (``cpu_codegen``) if JAX's backend has not started and
+    ``KMFDQ_XLA_FLAGS`` is not ``0``; returns whether the flag is now in effect for this process."""
+    import sys
+
+    if os.environ.get("KMFDQ_XLA_FLAGS", "1") == "0":
+        return False
+    if "jax" in sys.modules:
+        from jax._src import xla_bridge
+
+        if xla_bridge.backends_are_initialized():
+            return CODEGEN_FLAG + "=false" in os.environ.get("XLA_FLAGS", "")
+    cpu_codegen()
+    return CODEGEN_FLAG + "=false" in os.environ.get("XLA_FLAGS", "")
 
 
 def requested(argv: list[str], default: int) -> int:

@@ -1,4 +1,5 @@
-"""What every CLI in ``experiments/`` shares: a user's mistake is one line on stderr and exit status 2."""
+"""What every command line shares (``kmfdq``, the scripts in ``experiments/`` and ``benchmarks/``): a user's
+mistake is one line on stderr and exit status 2."""
 
 from __future__ import annotations
 
@@ -51,7 +52,7 @@ def guarded(main: Callable[[], object], argv0: str | None = None) -> None:
         raise SystemExit(2) from None
 
 
-def run(main: Callable[[], object]) -> None:
+def run(main: Callable[[], object], argv0: str | None = None) -> None:
     """A CLI's ``__main__``: ``guarded(main)``, then the process ends without the interpreter's teardown.
 
     Tearing down a process that has loaded JAX's compiled programs (destroying the XLA client, the
@@ -61,7 +62,7 @@ def run(main: Callable[[], object]) -> None:
     Errors and ``SystemExit`` take the normal way out, and so does a process under a profiler or a
     tracer (``python -m cProfile``, a debugger), which writes its results after the script returns.
     """
-    guarded(main)
+    guarded(main, argv0)
     if sys.getprofile() is not None or sys.gettrace() is not None:
         return
     atexit._run_exitfuncs()

@@ -2,5 +2,11 @@
 ``--set`` overrides (``overrides``) and what names a compiled program (``keys``)."""
 
 from kmfdq.config.schema import *  # noqa: F401,F403
-from kmfdq.config.schema import _join  # noqa: F401
-from kmfdq.errors import ConfigError  # noqa: F401
+from kmfdq.config.schema import __all__ as _schema_all
+from kmfdq.config.loader import from_dict, load, migrate, read, to_dict
+from kmfdq.config.overrides import get, is_int, parse_sets, replace, with_overrides
+from kmfdq.config.keys import ProgramKey, traced
+from kmfdq.errors import ConfigError
+
+__all__ = [*_schema_all, "from_dict", "load", "migrate", "read", "to_dict", "get", "is_int", "parse_sets",
+           "replace", "with_overrides", "ProgramKey", "traced", "ConfigError"]

@@ -5,7 +5,7 @@ magnitudes b to the tangent coordinates y = (ω/2, t/2) (``regression.tangent``)
 displacement ``dq.rel`` that the primitive b causes. Ĵ starts as the least-squares fit of the same
 initial exploration primitives that KMF-DQ sends; each control step sends
 b = clip(damped pseudo-inverse of Ĵ · y) for the ScLERP sub-goal's displacement y (KMF-DQ's
-sub-goals, σ and step caps), and after it Ĵ ← Ĵ + (Δy − Ĵb)bᵀ / (bᵀb) (the rank-one secant
+sub-goals and step caps; σ is the task's), and after it Ĵ ← Ĵ + (Δy − Ĵb)bᵀ / (bᵀb) (the rank-one secant
 update). One global linear model, where KMF-DQ keeps a local one per neighbourhood.
 
 Pose-only, as KMF-DQ: this module imports the DQ algebra and nothing of the simulator.
@@ -19,8 +19,10 @@ import jax
 import jax.numpy as jnp
 
 from kmfdq.algebra import dq
-from kmfdq.config import BroydenConfig, ControllerConfig
-from kmfdq.controllers.kmf_dq import Controller, Decision, hold, limits, looked, ridge_solve, subgoal
+from kmfdq.controllers.contract import Controller, Decision
+from kmfdq.controllers.kmf_dq import limits, ridge_solve, subgoal
+from kmfdq.controllers.settings import BroydenConfig, ControllerConfig, TaskConfig
+from kmfdq.controllers.task import hold, looked
 from kmfdq.algebra.regression import tangent
 
 Array = jnp.ndarray
@@ -49,8 +51,9 @@ def damped_step(jac: Array, y: Array, damping: float) -> Array:
     return ridge_solve(jac.T @ jac, jac.T @ y, damping)
 
 
-def broyden(cfg: ControllerConfig, bcfg: BroydenConfig, n_joints: int, tau_max) -> Controller[State]:
-    """The Broyden controller; ``cfg`` gives σ, sub-goal caps and the initial exploration (shared with KMF-DQ)."""
+def broyden(cfg: ControllerConfig, bcfg: BroydenConfig, n_joints: int, tau_max,
+            task: TaskConfig = TaskConfig()) -> Controller[State]:
+    """The Broyden controller; ``cfg`` gives the sub-goal caps and the initial exploration (shared with KMF-DQ)."""
     cfg = cfg.for_joints(n_joints)
     limit = limits(tau_max, n_joints)
     explore = cfg.explore_scale * limit
@@ -65,7 +68,7 @@ def broyden(cfg: ControllerConfig, bcfg: BroydenConfig, n_joints: int, tau_max) 
 
     def decide(state: State, pose: Array, target: Array) -> tuple[Array, State, Decision]:
         dtype = pose.dtype
-        done, within, look = hold(state.done, state.within, pose, target, cfg.sigma, cfg.confirm)
+        done, within, look = hold(state.done, state.within, pose, target, task.sigma, task.confirm)
         key, sub = jax.random.split(state.key)
         explore_tau = jax.random.uniform(sub, (n_joints,), dtype, -1, 1) * jnp.asarray(explore, dtype)
         y = tangent(dq.rel(pose, subgoal(pose, target, cfg.step_cap, cfg.final_cap)))

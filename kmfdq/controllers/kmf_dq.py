@@ -1,41 +1,27 @@
-"""The controller contract, and the KMF-DQ controller (Section 4, Fig. 1) as one value of it.
+"""The KMF-DQ controller (Section 4, Fig. 1) as one value of the controller contract.
 
-A controller is a :class:`Controller`: pure, single-trial, jittable and vmappable functions over a
-state that is any pytree (optax's discipline: the harness never looks inside it),
-
-* ``init(key, pose) -> state``
-* ``decide(state, pose, target) -> (tau, state, Decision(done, exploring))``
-* ``record(state, pose_before, tau, pose_after) -> state``
-* ``summary(state) -> {name: per-trial scalar}``, reported by the harness, never interpreted
-* ``retarget(state) -> state``, called when a new target is given with the memory kept (polygon)
-* ``actuation(state) -> Actuation``, optional: the holding torque the primitive just decided adds
-* ``watch(state, settled, looks) -> state``, optional: the poses seen while the arm, braked, is left at the
-  hold after the primitive settled: one look phase at the hold, then one per row of ``Actuation.probe``
-  and ``Actuation.brake`` (an offset on the hold, each joint's brake in multiples of the first phase's)
-
-A :class:`Family` is a controller as a function of its numeric settings, given to the compiled programs
-as traced values (``kmfdq.controllers.registry.family`` makes the built-in ones).
-
-What the harness needs to know comes back as data (:class:`Decision`). A model-free controller
-sees only end-effector poses (unit dual quaternions), the target and its own state: this module
-imports the DQ algebra and the regression and nothing of the simulator — the import graph is the
-proof. ``kmfdq(cfg, n_joints, tau_max)`` builds KMF-DQ; ``kmf_linear`` is the same controller with
-an ordinary least-squares local model in place of DQLC/DQreg (the "why dual quaternions?" ablation).
-Under gravity (``holding: learned``) KMF-DQ also learns a holding torque from how the braked arm creeps
-after each primitive, still from poses alone, and tells the harness through ``actuation``.
+A model-free controller sees only end-effector poses (unit dual quaternions), the target and its own
+state: this module imports the DQ algebra and the regression and nothing of the simulator — the import
+graph is the proof (``tests/test_layers.py``). ``kmfdq(cfg, n_joints, tau_max, task)`` builds KMF-DQ;
+``kmf_linear`` is the same controller with an ordinary least-squares local model in place of DQLC/DQreg
+(the "why dual quaternions?" ablation). Under gravity (``holding: learned``) KMF-DQ also learns a holding
+torque from how the braked arm creeps after each primitive, still from poses alone, and tells the harness
+through ``actuation``.
 """
 
 from __future__ import annotations
 
-from typing import Any, Callable, Generic, NamedTuple, TypeVar
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from kmfdq.algebra import dq, quat
-from kmfdq.config import ControllerConfig, RegressionConfig
 from kmfdq.algebra.regression import dqreg, tangent
+from kmfdq.controllers.contract import Actuation, Controller, Decision
+from kmfdq.controllers.settings import ControllerConfig, RegressionConfig, TaskConfig
+from kmfdq.controllers.task import hold, looked
 
 Array = jnp.ndarray
 
@@ -48,16 +34,6 @@ class Memory(NamedTuple):
     disp: Array  # (M, 8)
     prim: Array  # (M, n)
     count: Array  # () int32, entries ever written
-
-
-class Actuation(NamedTuple):
-    """What a primitive adds to its square wave (per-trial arrays): the torque is ``hold + eq. 18``
-    (``primitives.execute``), and for a controller that ``watch``-es, the offsets on the hold and the
-    brakes of the look phases after the first."""
-
-    hold: Array  # (n,) holding torque, kept through the primitive and its look phases
-    probe: Array  # (P, n) added to the hold in each look phase after the first (P = 0: a look at the hold only)
-    brake: Array  # (P, n) each joint's brake damping in those phases, in multiples of the first's
 
 
 class Holding(NamedTuple):
@@ -83,79 +59,6 @@ class State(NamedTuple):
     within: Array  # () int32, looks in a row within σ of the target (this one included)
     fresh_from: Array  # () int32, entries written before this one are stale (``forget: surprise``)
     holding: Holding | None = None  # ``holding: learned`` only
-
-
-S = TypeVar("S")  # a controller's state: any pytree
-
-
-class Decision(NamedTuple):
-    """What ``decide`` tells the harness about the primitive it returns (per-trial arrays)."""
-
-    done: Array  # () bool: the controller holds (target reached); the harness stops the trial
-    exploring: Array  # () bool: this primitive is not model-based (not counted as a control step)
-
-
-def _same(state):
-    return state
-
-
-class Controller(NamedTuple, Generic[S]):
-    """A controller as pure single-trial functions of arrays (see the module docstring).
-
-    ``explore_max`` is the most exploratory primitives it sends in one trial: with the control
-    budget it bounds a trial's length, so the harness can size its traces.
-    """
-
-    init: Callable[[Array, Array], S]  # (key, pose) -> state
-    decide: Callable[[S, Array, Array], tuple[Array, S, Decision]]  # (state, pose, target)
-    record: Callable[[S, Array, Array, Array], S]  # (state, pose_before, tau, pose_after)
-    summary: Callable[[S], dict[str, Array]]  # per-trial scalars to report
-    retarget: Callable[[S], S] = _same  # a new target, memory kept
-    explore_max: int = 0
-    actuation: Callable[[S], Actuation] | None = None  # None: square waves alone
-    watch: Callable[[S, Array, Array], S] | None = None  # (state, settled (8,), looks (P + 1, 8)); None: no looks
-
-
-class Family(NamedTuple):
-    """A controller as a function of numeric settings that the harness passes as traced per-trial values
-    (``config.TRACED``), so one compiled program serves every value of them.
-
-    ``build(values)`` takes {dotted key: () array} for each key of ``knobs`` and returns the controller
-    with those settings; it is called inside the harness's programs, once per trial.
-    """
-
-    build: Callable[[dict], Controller]
-    knobs: tuple[str, ...] = ()
-    ident: str | None = None  # names the family's code and constant settings (the registry's); None: unnamed
-
-    @staticmethod
-    def fixed(ctrl: Controller) -> "Family":
-        """A controller with no traced settings (any user's :class:`Controller`)."""
-        return Family(lambda values: ctrl)
-
-
-class Hold(NamedTuple):
-    """The hold rule's answer for one look (:func:`hold`)."""
-
-    done: Array  # () bool: hold from now on
-    within: Array  # () int32: looks in a row within σ, this one included
-    look: Array  # () bool: within σ, not yet confirmed: send zero torque and look again
-
-
-def hold(done: Array, within: Array, pose: Array, target: Array, sigma: float, confirm: int) -> Hold:
-    """The controllers' hold rule: hold after ``confirm`` looks in a row within σ of the target (1: the
-    paper's rule, hold at the first). A noisy camera sees poses within σ that are not: a second look
-    from the same place, with fresh noise, rejects most of them."""
-    near = dq.dist(pose, target) < sigma
-    within = jnp.where(near, within + 1, 0)
-    held = done | (within >= confirm)
-    return Hold(held, within, near & ~held)
-
-
-def looked(done: Array, within: Array) -> Array:
-    """Whether the primitive last decided was a look (:func:`hold`'s ``look``), from the state it left:
-    seen within σ, not held."""
-    return (within > 0) & ~done
 
 
 def subgoal(pose: Array, target: Array, step_cap: float, final_cap: float = 0.0) -> Array:
@@ -256,10 +159,10 @@ def limits(tau_max, n_joints: int) -> np.ndarray:
     return np.broadcast_to(np.asarray(tau_max, np.float64), (n_joints,))
 
 
-def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
+def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max, task: TaskConfig = TaskConfig(),
           local_model: LocalModel | None = None) -> Controller[State]:
     """The KMF-DQ controller of Section 4 with the settings ``cfg`` for an arm of ``n_joints`` joints
-    with torque limits ``tau_max`` (a number or one per joint).
+    with torque limits ``tau_max`` (a number or one per joint), reaching within ``task.sigma``.
 
     ``local_model`` maps the k nearest observations to a primitive (default: DQreg,
     :func:`dq_regression`); memory, exploration, sub-goals and the surprise rule stay the same.
@@ -312,7 +215,7 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
     def decide(state: State, pose: Array, target: Array) -> tuple[Array, State, Decision]:
         """One step of Fig. 1: hold, explore, or regress the k nearest observations (eqs. 20–23)."""
         dtype = pose.dtype
-        done, within, look = hold(state.done, state.within, pose, target, cfg.sigma, cfg.confirm)
+        done, within, look = hold(state.done, state.within, pose, target, task.sigma, task.confirm)
         key, sub = jax.random.split(state.key)
         explore_tau = jax.random.uniform(sub, (n_joints,), dtype, -1, 1) * jnp.asarray(explore, dtype)
 
@@ -418,6 +321,6 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max,
                       actuation=actuation if learned else None, watch=_watch if learned else None)
 
 
-def kmf_linear(cfg: ControllerConfig, n_joints: int, tau_max) -> Controller[State]:
+def kmf_linear(cfg: ControllerConfig, n_joints: int, tau_max, task: TaskConfig = TaskConfig()) -> Controller[State]:
     """KMF-DQ's memory, neighbours, exploration and sub-goals with a linear local model (the ablation)."""
-    return kmfdq(cfg, n_joints, tau_max, local_model=linear_regression)
+    return kmfdq(cfg, n_joints, tau_max, task, local_model=linear_regression)

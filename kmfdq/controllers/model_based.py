@@ -3,7 +3,7 @@
 This controller is **outside the pose-only (model-free) set**: it knows the nominal arm of the
 config (DH table, masses, damping, torque limits; it imports :mod:`kmfdq.sim.mjx_arm` and MuJoCo MJX)
 and is never told a trial's actual arm. Like the others it receives only poses, through the same
-:class:`~kmfdq.controllers.kmf_dq.Controller` contract. Each step it
+:class:`~kmfdq.controllers.contract.Controller` contract. Each step it
 
 1. estimates the joint angles q̂ of the observed pose by Levenberg–Marquardt (damped
    Gauss-Newton) on the nominal forward kinematics, the pose error in tangent coordinates
@@ -27,8 +27,10 @@ from kmfdq.sim.engine import mjx
 
 from kmfdq.sim import mjx_arm, primitives
 from kmfdq.algebra import dq
-from kmfdq.config import ControllerConfig, ModelBasedConfig, Primitive
-from kmfdq.controllers.kmf_dq import Controller, Decision, hold
+from kmfdq.controllers.contract import Controller, Decision
+from kmfdq.controllers.settings import ControllerConfig, ModelBasedConfig, TaskConfig
+from kmfdq.controllers.task import hold
+from kmfdq.sim.settings import Primitive
 from kmfdq.algebra.regression import tangent
 from kmfdq.sim.arm import Arm
 
@@ -131,8 +133,9 @@ def plan(inertia: Array, full: Array, duration: float, tau_max: Array) -> tuple[
     return jnp.clip(alpha * tau, -tau_max, tau_max), alpha
 
 
-def model_based(cfg: ControllerConfig, mb: ModelBasedConfig, nominal: Arm, prim: Primitive) -> Controller[State]:
-    """The model-based controller on the nominal arm; σ is KMF-DQ's (``cfg.sigma``)."""
+def model_based(cfg: ControllerConfig, mb: ModelBasedConfig, nominal: Arm, prim: Primitive,
+                task: TaskConfig = TaskConfig()) -> Controller[State]:
+    """The model-based controller on the nominal arm, reaching within ``task.sigma`` as the others do."""
     _, model = mjx_arm.build(nominal)
     n = nominal.n
     limit, duration = np.asarray(nominal.torque_limit), prim.duration
@@ -163,7 +166,7 @@ def model_based(cfg: ControllerConfig, mb: ModelBasedConfig, nominal: Arm, prim:
 
     def decide(state: State, pose: Array, target: Array) -> tuple[Array, State, Decision]:
         """Estimate q̂, solve the goal, send the square wave toward it (zero torque once done)."""
-        done, within, look = hold(state.done, state.within, pose, target, cfg.sigma, cfg.confirm)
+        done, within, look = hold(state.done, state.within, pose, target, task.sigma, task.confirm)
         # One batch of IK solves: the pose from its prediction, the target from many starts.
         starts = jnp.concatenate([state.q[None], state.goal[None], seeds(mb.ik_starts, n, pose.dtype)])
         poses = jnp.concatenate([pose[None], jnp.broadcast_to(target, (len(starts) - 1, 8))])

@@ -1,85 +1,141 @@
-"""Controllers by name: the values of the controller contract that a study can run.
+"""Controllers by name: the one place a controller's name is resolved.
 
-``build(name, cfg)`` makes the named controller from a study config, with its settings as constants;
-``family(name, cfg)`` makes it as a :class:`~kmfdq.controllers.kmf_dq.Family` of its numeric settings
-(``config.TRACED``), which the harness passes as traced per-trial values. Both are cached on the
-config sections they depend on (the family on those sections less the traced settings), so studies
-that differ in other settings share one value and hence one compiled program. ``model_based`` is the one controller
-that knows the arm: it gets the *nominal* arm of the config, never a trial's actual one.
+``register_controller(name, factory)`` makes a controller selectable by name everywhere a name is taken
+(``kmfdq.run``, ``kmfdq.compare``, a config's ``controllers:`` list, ``kmfdq run --controller``); the
+four built-in controllers are registered here the same way. An entry point resolves a name once
+(:func:`resolve`) and passes the :class:`Registered` object down.
+
+A factory takes :class:`Settings` (the task, the controller sections, the nominal arm and primitive)
+and returns a :class:`~kmfdq.controllers.contract.Controller`. The harness calls it inside its compiled
+programs with the traced settings (``kmfdq.settings.traced``) as per-trial arrays, so a factory must be
+a pure function of its settings. A model-free controller is told the joint count and the torque limits
+(what the motors accept), no more; ``knows_arm=True`` declares a model-based one, which is given the
+*nominal* arm (never a trial's actual one) and whose programs take the arm's numbers as constants.
+
+This module imports no JAX: the built-in controllers load when first built.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+from typing import TYPE_CHECKING, Any, Callable
 
-from kmfdq.controllers.broyden import broyden
-from kmfdq import config
-from kmfdq.config import CONTROLLERS, BaselinesConfig, ControllerConfig, Primitive
-from kmfdq.controllers.kmf_dq import Controller, Family, kmf_linear, kmfdq
-from kmfdq.sim.arm import Arm
+from kmfdq.controllers.settings import BaselinesConfig, ControllerConfig, TaskConfig
 
+if TYPE_CHECKING:  # (types only: the model-free controllers' modules import nothing of the simulation layer)
+    from kmfdq.controllers.contract import Controller
+    from kmfdq.sim.arm import Arm
+    from kmfdq.sim.settings import Primitive
 
-def build(name: str, cfg) -> Controller:
-    """The controller ``name`` (one of ``config.CONTROLLERS``) with the settings of a study config."""
-    _known(name)
-    return _build(name, cfg.controller, cfg.baselines, cfg.arm, cfg.primitive)
-
-
-def family(name: str, cfg) -> Family:
-    """The controller ``name`` as a function of the traced settings (``config.TRACED``) of its sections;
-    ``knobs(family, cfg)`` are their values in ``cfg``."""
-    _known(name)
-    key = config.program_key(cfg, name)
-    return _family(name, key.controller, key.baselines, key.arm, key.primitive)
-
-
-def knobs(fam: Family, cfg) -> dict:
-    """{dotted key: value in ``cfg``} of the family's traced settings."""
-    return {k: config.get(cfg, k) for k in fam.knobs}
-
-
-def _known(name: str) -> None:
-    if name not in CONTROLLERS:
-        raise ValueError(f"unknown controller {name!r}; expected one of {list(CONTROLLERS)}")
-
-
-@functools.lru_cache(maxsize=32)
-def _family(name: str, ctrl: ControllerConfig, baselines: BaselinesConfig, arm: Arm, prim: Primitive) -> Family:
-    names = tuple(k for k in config.TRACED if k.split(".")[0] in ("controller", "baselines"))
-
-    def make(values: dict) -> Controller:
-        sections = config.replace(_Sections(ctrl, baselines), values)
-        return _make(name, sections.controller, sections.baselines, arm, prim)
-
-    ident = repr((name, ctrl, baselines, arm, prim))  # what the built programs depend on, as constants
-    return Family(make, names, ident)
+__all__ = ["Settings", "Registered", "register_controller", "get", "names", "resolve", "BUILTIN"]
 
 
 @dataclasses.dataclass(frozen=True)
-class _Sections:
-    """The config sections a controller reads, for ``config.replace`` by dotted key."""
+class Settings:
+    """What a controller's factory is given: the study config's sections a controller may read."""
 
+    task: TaskConfig
     controller: ControllerConfig
     baselines: BaselinesConfig
+    arm: "Arm"  # the nominal arm: a model-free controller reads only ``n`` and ``torque_limit``
+    primitive: "Primitive"
+
+    @staticmethod
+    def of(cfg: Any) -> "Settings":
+        """The sections of a study config (any object with these attributes)."""
+        return Settings(cfg.task, cfg.controller, cfg.baselines, cfg.arm, cfg.primitive)
+
+
+@dataclasses.dataclass(frozen=True)
+class Registered:
+    """A registered controller: its name, its factory and whether it knows the arm."""
+
+    name: str
+    factory: Callable[[Settings], "Controller"] = dataclasses.field(compare=False)
+    knows_arm: bool = False
+    about: str = ""
+
+    def build(self, cfg: Any) -> "Controller":
+        """The controller with the settings of a study config (or of :class:`Settings`), as constants."""
+        return _build(self, cfg if isinstance(cfg, Settings) else Settings.of(cfg))
+
+
+_REGISTRY: dict[str, Registered] = {}
+
+
+def register_controller(name: str, factory: Callable[[Settings], "Controller"], *, knows_arm: bool = False,
+                        about: str = "", replace: bool = False) -> Registered:
+    """Registers ``factory`` under ``name``; a name already taken is an error unless ``replace``."""
+    if not isinstance(name, str) or not name.isidentifier():
+        raise ValueError(f"a controller name is an identifier, got {name!r}")
+    if name in _REGISTRY and not replace:
+        raise ValueError(f"controller {name!r} is registered already (replace=True to replace it)")
+    spec = Registered(name, factory, knows_arm, about)
+    _REGISTRY[name] = spec
+    return spec
+
+
+def names() -> tuple[str, ...]:
+    """The registered controllers' names, the built-in ones first."""
+    return tuple(_REGISTRY)
+
+
+def get(name: str) -> Registered:
+    """The controller registered under ``name`` (ValueError naming the registered ones otherwise)."""
+    try:
+        return _REGISTRY[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown controller {name!r}; expected one of {list(_REGISTRY)}") from None
+
+
+def resolve(controller: "str | Registered | Controller | None") -> "Registered | Controller":
+    """What an entry point passes down: a name (None: ``kmfdq``) as its :class:`Registered` entry; a
+    Registered entry or a Controller value as it is."""
+    if controller is None:
+        return get(DEFAULT)
+    if isinstance(controller, str):
+        return get(controller)
+    return controller
 
 
 @functools.lru_cache(maxsize=32)
-def _build(name: str, ctrl: ControllerConfig, baselines: BaselinesConfig, arm: Arm, prim: Primitive) -> Controller:
-    return _make(name, ctrl, baselines, arm, prim)
+def _build(spec: Registered, settings: Settings) -> "Controller":
+    return spec.factory(settings)
 
 
-def _make(name: str, ctrl: ControllerConfig, baselines: BaselinesConfig, arm: Arm, prim: Primitive) -> Controller:
-    # A model-free controller is told the joint count and the torque limits (what the motors accept), no more.
-    n, tau = arm.n, arm.torque_limit
-    if name == "kmfdq":
-        return kmfdq(ctrl, n, tau)
-    if name == "kmf_linear":
-        return kmf_linear(ctrl, n, tau)
-    if name == "broyden":
-        return broyden(ctrl, baselines.broyden, n, tau)
-    if name == "model_based":
-        from kmfdq.controllers.model_based import model_based  # the simulator, only when the model-based one is asked for
+def _kmfdq(s: Settings):
+    from kmfdq.controllers.kmf_dq import kmfdq
 
-        return model_based(ctrl, baselines.model_based, arm, prim)
-    raise AssertionError(name)  # config.CONTROLLERS lists a name this module does not build
+    return kmfdq(s.controller, s.arm.n, s.arm.torque_limit, s.task)
+
+
+def _kmf_linear(s: Settings):
+    from kmfdq.controllers.kmf_dq import kmf_linear
+
+    return kmf_linear(s.controller, s.arm.n, s.arm.torque_limit, s.task)
+
+
+def _broyden(s: Settings):
+    from kmfdq.controllers.broyden import broyden
+
+    return broyden(s.controller, s.baselines.broyden, s.arm.n, s.arm.torque_limit, s.task)
+
+
+def _model_based(s: Settings):
+    from kmfdq.controllers.model_based import model_based  # the simulator, only when it is asked for
+
+    return model_based(s.controller, s.baselines.model_based, s.arm, s.primitive, s.task)
+
+
+DEFAULT = "kmfdq"
+"""The controller a study runs when none is named."""
+
+register_controller("kmfdq", _kmfdq, about="KMF-DQ: k nearest displacements, DQLC/DQreg (the paper's method)")
+register_controller("broyden", _broyden, about="a global Jacobian from exploration, Broyden's secant updates")
+register_controller("kmf_linear", _kmf_linear, about="KMF-DQ with a least-squares local model (ablation)")
+register_controller("model_based", _model_based, knows_arm=True,
+                    about="IK and inverse dynamics on the nominal arm (the declared exception)")
+
+BUILTIN = names()
+"""The built-in controllers' names (a comparison's default list)."""

@@ -2,9 +2,9 @@
 soon as its config is known, before the simulator is even imported.
 
 With a warm cache a short study's start-up is mostly XLA loading compiled programs, the chunk program's
-above all. ``prefetch(cfg, controller)`` needs only the config and the controller's name (no MJX, no
-arm model), so a CLI calls it right after validating its config, and ``sweep.run`` calls it again for
-callers that did not (a program already loading or loaded is not loaded twice).
+above all. ``start(cfg, controller)`` needs only the config and the registered controller (no MJX, no arm model),
+so a CLI calls it right after validating its config, and ``sweep.run`` calls it again for callers that
+did not (a program already loading or loaded is not loaded twice).
 
 On a cold start there is nothing to load: ``chunk_ahead`` then exports the chunk program as soon as its
 inputs' shapes are known and leaves XLA's compile of it, the longest by far, to the background thread
@@ -18,31 +18,21 @@ import jax
 import jax.numpy as jnp
 from jax.sharding import NamedSharding, PartitionSpec as P
 
-from kmfdq import config
 from kmfdq._runtime import stored
 from kmfdq.config import SweepConfig
+from kmfdq.config.keys import ProgramKey
+from kmfdq.controllers.registry import Registered
 
 STUDY_PROGRAMS = ("run_chunk", "take", "take_into", "put", "start", "summary", "rest")
 """The stored programs a study calls besides FK, in the order the background thread loads them: the
 chunk's, the largest, first (the host meanwhile draws the trials and loads FK itself)."""
 
 
-def store_key(arm, prim, ident: str, chunk: int, devices: int | None, events: tuple, obs) -> str:
-    """The key of a rollout's stored programs (``rollout.make_rollout``): every setting that shapes them."""
-    return repr((arm, prim, ident, chunk, devices, events, obs))
-
-
-def prefetch(cfg: SweepConfig, controller: str = "kmfdq") -> set[str]:
-    """Starts loading the stored programs a study of the named controller on ``cfg`` ran last
-    (``stored.prefetch``); nothing for a store that is off or programs never stored. Returns the names
-    of those loading or loaded."""
-    from kmfdq.controllers import registry  # the controllers (JAX and optax, no simulator)
-
-    ident = registry.family(controller, cfg).ident
-    if ident is None:
-        return set()
-    key = config.program_key(cfg)
-    at = store_key(key.arm, key.primitive, ident, key.run.chunk, None, key.events, key.observation)
+def start(cfg: SweepConfig, controller: Registered) -> set[str]:
+    """Starts loading the stored programs a study of the registered ``controller`` on ``cfg`` ran last
+    (``stored.prefetch``, under the study's ``ProgramKey.text()``); nothing for a store that is off or
+    programs never stored. Returns the names of those loading or loaded."""
+    at = ProgramKey.of(cfg, controller).text()
     unused = {"take_into"} if cfg.trials.n <= cfg.run.lanes else set()  # the trials fit one block (sweep.run)
     return {name for name in STUDY_PROGRAMS if name not in unused and stored.prefetch(name, at)}
 

@@ -21,10 +21,11 @@ from jax.sharding import PartitionSpec as P
 from kmfdq.sim import mjx_arm, camera, events as events_, primitives
 from kmfdq import config
 from kmfdq.algebra import dq
-from kmfdq.harness import results, prefetch
+from kmfdq.harness import results
 from kmfdq._runtime import stored
-from kmfdq.config import Event, ObservationConfig, Primitive
-from kmfdq.controllers.kmf_dq import Controller, Family
+from kmfdq.config.keys import ProgramKey
+from kmfdq.controllers.contract import Controller, Family
+from kmfdq.sim.settings import Primitive
 from kmfdq.sim.arm import Arm
 
 Array = jnp.ndarray
@@ -71,7 +72,7 @@ class Setup(NamedTuple):
     event_at: Array  # (B, E) int32: the primitive each event happens at
     obs_key: Array  # (B,) keys of the camera's noise
     budget: Array  # (B,) int32: control steps the trial may spend
-    sigma: Array  # (B,) the σ a noisy camera's hold is judged by (``controller.sigma``)
+    sigma: Array  # (B,) the σ a noisy camera's hold is judged by (``task.sigma``)
     knobs: Array  # (B, K) the traced settings of the controller family (``config.TRACED``), in its order
     phys: Physics  # the trial's joint damping and brake
 
@@ -163,23 +164,25 @@ class Rollout(NamedTuple):
 
 
 @functools.lru_cache(maxsize=16)
-def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller | Family, chunk: int, devices: int | None = None,
-                 events: tuple[Event, ...] = (), obs: ObservationConfig = ObservationConfig()) -> Rollout:
-    """The batched rollout of the controller ``ctrl`` on the arm: starts, FK targets, chunks of steps.
+def make_rollout(key: ProgramKey, ctrl: Controller | Family) -> Rollout:
+    """The batched rollout of the controller ``ctrl`` on the key's arm: starts, FK targets, chunks of steps.
 
-    ``ctrl`` is a :class:`~kmfdq.controllers.kmf_dq.Controller`, or a :class:`~kmfdq.controllers.kmf_dq.Family` built
-    per trial from the setup's ``knobs``. With ``events`` each trial's arm changes at its events'
-    primitives; with a noisy ``obs`` the controller sees the camera's poses, and a trial whose
-    controller holds has reached its target only if its true pose is within the setup's ``sigma``
-    (without noise, holding is reaching).
+    ``key`` names every setting the programs depend on as constants (``ProgramKey.of`` a study config).
+    ``ctrl`` is a :class:`~kmfdq.controllers.contract.Controller`, or a
+    :class:`~kmfdq.controllers.contract.Family` built per trial from the setup's ``knobs``. With the key's
+    ``events`` each trial's arm changes at its events' primitives; with a noisy ``observation`` the
+    controller sees the camera's poses, and a trial whose controller holds has reached its target only if
+    its true pose is within the setup's ``sigma`` (without noise, holding is reaching).
 
-    ``run_chunk`` advances a batch of lanes by up to ``chunk`` primitives and stops early once all
+    ``run_chunk`` advances a batch of lanes by up to ``key.chunk`` primitives and stops early once all
     of them have finished; a trial stops (frozen, zero torque, its controller state as it was)
     once its controller holds, it produced a non-finite pose, or it spent its budget of control
     steps. Its trace rows after the loop stopped are the frozen values. ``executed`` (one per
-    device) is the number of primitives the loop ran. Cached on its (hashable) arguments, so
-    repeated runs of one config reuse the compiled code.
+    device) is the number of primitives the loop ran. Cached on the key and the controller, so
+    repeated runs of one config reuse the compiled code; a named family's programs are also kept on
+    disk under ``key.text()`` (``kmfdq._runtime.stored``).
     """
+    desc, prim, chunk, devices, events, obs = key.arm, key.primitive, key.chunk, key.devices, key.events, key.observation
     family = ctrl if isinstance(ctrl, Family) else Family.fixed(ctrl)
 
     def controller(s: Setup) -> Controller:
@@ -334,9 +337,9 @@ def make_rollout(desc: Arm, prim: Primitive, ctrl: Controller | Family, chunk: i
                     put=jax.jit(put, donate_argnums=0), summary=jax.jit(jax.vmap(summary)),
                     retarget=jax.jit(jax.vmap(retarget)), rest=jax.jit(rest))
     if family.ident is not None:  # a named controller: its programs can be kept on disk (kmfdq._runtime.stored)
-        key = prefetch.store_key(desc, prim, family.ident, chunk, devices, events, obs)
+        store = key.text()
         donate = dict(run_chunk=lambda a: _mask(a, 2), take_into=lambda a: _mask(a, 0), put=lambda a: _mask(a, 0))
-        programs = {k: stored.stored(f, k, key, donate.get(k)) for k, f in programs.items()}
+        programs = {k: stored.stored(f, k, store, donate.get(k)) for k, f in programs.items()}
     fk_program = programs["fk"]
     programs["fk"] = lambda setup, q: jnp.asarray(results.rowwise(fk_program, setup, q, rows=FK_BATCH))
     return Rollout(mesh, family, **programs)

@@ -24,11 +24,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from kmfdq.sim import mjx_arm, events
-from kmfdq.harness import checkpoint, results, rollout, trials, prefetch
-from kmfdq import config
-from kmfdq.controllers import registry
 from kmfdq.config import SweepConfig
-from kmfdq.controllers.kmf_dq import Controller, Family
+from kmfdq.config.keys import ProgramKey
+from kmfdq.controllers import registry
+from kmfdq.controllers.contract import Controller, Family
+from kmfdq.controllers.registry import Registered
+from kmfdq.harness import checkpoint, family, prefetch, results, rollout, trials
 from kmfdq.harness.rollout import TraceRow
 
 
@@ -37,62 +38,62 @@ def horizon(cfg: SweepConfig, controller: Controller) -> int:
     return cfg.trials.budget + controller.explore_max
 
 
-def programs(cfg: SweepConfig, controller: Controller | Family) -> rollout.Rollout:
+def programs(cfg: SweepConfig, controller: Controller | Family, spec: Registered | None = None) -> rollout.Rollout:
     """The jitted programs of a study of ``controller`` (cached: studies alike in these settings share them).
 
-    They are built on the study's ``config.program_key``: its arm's numbers, the brake and the events'
-    primitives reach them per trial (``rollout.Setup``), so only the settings that shape them count."""
-    key = config.program_key(cfg)
-    return rollout.make_rollout(key.arm, key.primitive, controller, key.run.chunk, events=key.events,
-                                obs=key.observation)
+    They are built on the study's :class:`~kmfdq.config.keys.ProgramKey` (of the registered ``spec``, if
+    any): its arm's numbers, the brake and the events' primitives reach them per trial
+    (``rollout.Setup``), so only the settings that shape them count."""
+    return rollout.make_rollout(ProgramKey.of(cfg, spec), controller)
 
 
 def run(cfg: SweepConfig, progress: Callable[[int, int, int, int], None] | None = None,
-        controller: str | Controller | None = None, first: int = 0, saver: "Saver | None" = None) -> dict:
+        controller: Registered | Controller | None = None, first: int = 0, saver: "Saver | None" = None) -> dict:
     """Runs trials ``first … first + cfg.trials.n − 1`` as one batched rollout; per-trial numpy arrays.
 
-    ``controller`` is a name of ``config.CONTROLLERS`` (default: KMF-DQ with ``cfg.controller``), whose
-    numeric settings the programs take as traced values (``registry.family``), or any
-    :class:`~kmfdq.controllers.kmf_dq.Controller`. Trials are split over the devices in contiguous blocks. Every
-    chunk, each device packs its trials still running into batches of ``cfg.run.lanes`` lanes (empty
+    ``controller`` is a registered controller (``registry.resolve``; None: KMF-DQ), whose numeric settings
+    the programs take as traced values (``harness.family``), or any
+    :class:`~kmfdq.controllers.contract.Controller`. Trials are split over the devices in contiguous blocks.
+    Every chunk, each device packs its trials still running into batches of ``cfg.run.lanes`` lanes (empty
     lanes if it has fewer) and each batch is stepped by the one compiled chunk program, so a study with
     the same config, ``lanes`` and device count gives the same arrays on every run. A trial's trajectory
-    can still differ at float32 round-off with the lane positions packing gives it (README,
-    Reproducibility); another device count compiles a partitioned program, equal up to round-off too.
-    ``progress(step, horizon, finished, n)`` is called between chunks. With a ``saver`` the state between chunks goes to disk now and then
-    (:class:`Saver`), and a run resumed from it continues where it stopped.
+    can still differ at float32 round-off with the lane positions packing gives it (docs/reproducibility.md);
+    another device count compiles a partitioned program, equal up to round-off too.
+    ``progress(step, horizon, finished, n)`` is called between chunks. With a ``saver`` the state between
+    chunks goes to disk now and then (:class:`Saver`), and a run resumed from it continues where it stopped.
     """
-    return _run([cfg], controller, progress, first, saver)[0]
+    return _run([cfg], registry.resolve(controller), progress, first, saver)[0]
 
 
-def run_cells(cells: list[SweepConfig], controller: str | Controller | None = None,
+def run_cells(cells: list[SweepConfig], controller: Registered | Controller | None = None,
               progress: Callable[[int, int, int, int], None] | None = None) -> list[dict]:
-    """Runs several studies that share their programs (equal ``config.program_key``) as one rollout.
+    """Runs several studies that share their programs (equal :class:`~kmfdq.config.keys.ProgramKey`) as one rollout.
 
     Their trials sit side by side in the same lane batches, each with its own traced settings, budget,
     seed and trial count. Each study's draws, starts and targets are those :func:`run` gives it alone;
     its trajectories are too up to float32 round-off, which the lane positions packing gives a trial can
-    move (README, Reproducibility). ``lane_steps`` is the rollout's, shared.
+    move (docs/reproducibility.md). ``lane_steps`` is the rollout's, shared.
     """
-    keys = {config.program_key(c, controller if isinstance(controller, str) else None) for c in cells}
-    if len(keys) > 1:
+    controller = registry.resolve(controller)
+    if len({ProgramKey.of(c, controller) for c in cells}) > 1:
         raise ValueError("run_cells: the studies differ in settings that shape the compiled programs")
     return _run(list(cells), controller, progress, 0, None)
 
 
-def _run(cells: list[SweepConfig], controller, progress, first: int, saver: "Saver | None") -> list[dict]:
+def _run(cells: list[SweepConfig], controller: Registered | Controller, progress, first: int,
+         saver: "Saver | None") -> list[dict]:
     cfg = cells[0]  # the programs' settings (every cell's but the traced ones)
-    if controller is None or isinstance(controller, str):
-        name = controller or "kmfdq"
-        loading = prefetch.prefetch(cfg, name)  # loaded in the background while the host draws the trials
-        fam = registry.family(name, cfg)
-        fixed = [registry.build(name, c) for c in cells]  # for the horizon: explore_max is a number
-        values = [registry.knobs(fam, c) for c in cells]
+    if isinstance(controller, Registered):
+        spec = controller
+        loading = prefetch.start(cfg, spec)  # loaded in the background while the host draws the trials
+        fam = family.family(spec, cfg)
+        fixed = [spec.build(c) for c in cells]  # for the horizon: explore_max is a number
+        values = [family.knobs(fam, c) for c in cells]
     else:
-        fam, fixed, values, loading = controller, [controller] * len(cells), [{}] * len(cells), set()
+        spec, fam, fixed, values, loading = None, controller, [controller] * len(cells), [{}] * len(cells), set()
     sizes, horizons = [c.trials.n for c in cells], [horizon(c, k) for c, k in zip(cells, fixed)]
     n, h, chunk = sum(sizes), max(horizons), cfg.run.chunk
-    ro = programs(cfg, fam)
+    ro = programs(cfg, fam, spec)
     ndev = ro.mesh.devices.size
     block = math.ceil(n / ndev)  # trials per device; trial i sits on device i // block
     width = cfg.run.lanes  # per device
@@ -109,7 +110,7 @@ def _run(cells: list[SweepConfig], controller, progress, first: int, saver: "Sav
                            column([c.primitive.brake_damping for c in cells], dtype))
     setup = rollout.Setup(mjx_arm.Variation(draws.link_scale, draws.link_masses), draws.event_at, draws.obs_key,
                           column([c.trials.budget for c in cells], np.int32),
-                          column([c.controller.sigma for c in cells], dtype), knobs, phys)
+                          column([c.task.sigma for c in cells], dtype), knobs, phys)
     # The device holds the trials in blocks of one lane batch (``width`` trials per device): every program
     # then has the shapes of a block, whatever the trial count, so a grid's cells together, or a study of
     # another size, compile nothing a 100-trial study did not.

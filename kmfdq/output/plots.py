@@ -80,7 +80,7 @@ def adaptation_curves(cfg, runs: dict[str, dict[str, dict]], path: Path) -> None
                 ax.axvline(lo, color="k", ls="--", lw=1)
             else:
                 ax.axvspan(lo, hi, color="k", alpha=0.1)
-        ax.axhline(cfg.controller.sigma, color="k", ls=":", lw=1)
+        ax.axhline(cfg.task.sigma, color="k", ls=":", lw=1)
         ax.set(title=name, xlabel="primitive", ylabel="DQdist to target (true pose)")
         ax.legend(loc="upper right", fontsize=8)
     for ax in list(axes.flat)[len(names):]:

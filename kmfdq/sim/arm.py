@@ -19,6 +19,7 @@ import math
 import numpy as np
 
 from kmfdq.errors import ConfigError, check, finite as _finite
+from kmfdq.settings import traced
 
 __all__ = ["DH", "Arm", "PRESETS", "CONVENTIONS", "N_JOINTS_RANGE", "LINK_RADIUS", "geometry", "scaled", "link_fields"]
 
@@ -93,11 +94,11 @@ class Arm:
     preset: str | None = None
     convention: str | None = None
     dh: tuple[DH, ...] | None = None
-    link_masses: tuple[float, ...] | None = None  # kg, one per link
+    link_masses: tuple[float, ...] | None = traced(None, physics=True)  # kg, one per link
     torque_limit: float | tuple[float, ...] | None = None  # N·m, |τ_j| ≤ limit_j
     joint_range_deg: tuple[tuple[float, ...], ...] | None = None  # [lo, hi] per joint
     joint_limits: bool | None = None  # enforce the ranges in the simulator; default: iff joint_range_deg is given
-    damping: float | tuple[float, ...] | None = None  # N·m·s/rad
+    damping: float | tuple[float, ...] | None = traced(None, physics=True)  # N·m·s/rad
     friction: float | tuple[float, ...] | None = None  # joint frictionloss, N·m
     armature: float | tuple[float, ...] | None = None  # rotor inertia, kg·m²
     tool: tuple[float, ...] | None = None  # the end effector in the last DH frame, m

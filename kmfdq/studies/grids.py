@@ -11,7 +11,7 @@ Each axis is a dotted key of the study config and a non-empty list of values. Ev
 built and validated before any work, so an unknown key, an empty list, a value of the wrong type or
 a ``zip`` of lists of different lengths stops at once with a ConfigError naming it. Each cell is an
 ordinary study (its own run directory under ``cells/``); cells that differ only in traced settings
-(``config.TRACED``) run together as one rollout of one compiled program (``kmfdq.studies.study.grid``).
+(``config.TRACED``) run together as one rollout of one compiled program (:func:`grid`).
 """
 
 from __future__ import annotations
@@ -19,17 +19,24 @@ from __future__ import annotations
 import copy
 import dataclasses
 import itertools
+import json
 import re
-import typing
+from pathlib import Path
 from typing import Any
 
-import yaml
-
-from kmfdq import config
-from kmfdq.config import SweepConfig
+from kmfdq.config import SweepConfig, loader
+from kmfdq.config.loader import renamed
+from kmfdq.config.keys import ProgramKey
+from kmfdq.config.overrides import check_key, parse_sets, set_in, with_overrides
+from kmfdq.controllers import registry
+from kmfdq.controllers.contract import Controller
+from kmfdq.controllers.registry import Registered
 from kmfdq.errors import ConfigError, check
+from kmfdq.harness import sweep
+from kmfdq.output import provenance, report, rundir
+from kmfdq.studies.study import Result, _finish, _mapping, label
 
-__all__ = ["Cell", "is_grid", "parse_sets", "with_overrides", "cells"]
+__all__ = ["Cell", "is_grid", "cells", "grid"]
 
 MODES = ("product", "zip")
 NO_RESUME = "grid: --resume continues one study, not a grid (resume a cell's run directory)"
@@ -48,60 +55,6 @@ class Cell:
 def is_grid(data: dict) -> bool:
     """Whether a config mapping has a ``grid:`` section."""
     return isinstance(data, dict) and "grid" in data
-
-
-def parse_sets(sets: list[str]) -> tuple[dict, dict]:
-    """``--set key=v`` (an override) and ``--set key=v1,v2,...`` (an axis) → (overrides, axes); values are YAML."""
-    overrides, axes = {}, {}
-    for s in sets:
-        key, eq, text = s.partition("=")
-        check(bool(eq) and bool(key.strip()), f"--set {s}", "KEY=VALUE or KEY=V1,V2,...")
-        values = [yaml.safe_load(v) for v in _split(text)]
-        check(len(values) > 0 and all(v is not None for v in values), f"--set {key}", "at least one value")
-        (axes if len(values) > 1 else overrides)[key.strip()] = values if len(values) > 1 else values[0]
-    return overrides, axes
-
-
-def _split(text: str) -> list[str]:
-    """Comma-separated values, commas inside [...] kept (``--set arm.tool=[0,0,0.1],[0,0,0.2]``)."""
-    parts, depth, cur = [], 0, ""
-    for ch in text:
-        depth += (ch == "[") - (ch == "]")
-        if ch == "," and depth == 0:
-            parts.append(cur)
-            cur = ""
-        else:
-            cur += ch
-    return [p for p in parts + [cur] if p.strip()]
-
-
-def with_overrides(data: dict, overrides: dict) -> dict:
-    """A copy of the config mapping with each dotted key set (``--set key=value``)."""
-    data = copy.deepcopy(data)
-    for key, value in overrides.items():
-        _check_key(key)
-        _set(data, key, value)
-    return data
-
-
-def _check_key(key: str) -> None:
-    """Raises unless the dotted key names a field of the study config."""
-    cls: Any = SweepConfig
-    parts = key.split(".")
-    for i, name in enumerate(parts):
-        fields = {f.name: f for f in dataclasses.fields(cls)} if dataclasses.is_dataclass(cls) else {}
-        section = ".".join(parts[:i]) or "top level"
-        check(name in fields, key, f"a setting of the config ({section} has {sorted(fields) or 'no sub-settings'})")
-        hint = typing.get_type_hints(cls)[name]
-        cls = next((a for a in typing.get_args(hint) if dataclasses.is_dataclass(a)), hint)
-
-
-def _set(data: dict, key: str, value) -> None:
-    *path, last = key.split(".")
-    for p in path:
-        data = data.setdefault(p, {})
-        check(isinstance(data, dict), key, "a section to set inside")
-    data[last] = value
 
 
 def _label(key: str, value) -> str:
@@ -125,11 +78,11 @@ def cells(data: dict, sets: list[str] | None = None) -> list[Cell]:
     axes = spec.get("axes", {})
     check(isinstance(axes, dict), "grid.axes", "a mapping of dotted keys to lists of values")
     overrides, set_axes = parse_sets(sets or [])
-    axes = {**axes, **set_axes}
+    axes = {**{renamed(k): v for k, v in axes.items()}, **set_axes}
     data = with_overrides({k: v for k, v in data.items() if k != "grid"}, overrides)  # a copy
     check(bool(axes), "grid.axes", "at least one swept setting")
     for key, values in axes.items():
-        _check_key(key)
+        check_key(key)
         check(isinstance(values, list) and len(values) > 0, f"grid.axes.{key}", "a non-empty list of values")
     keys = list(axes)
     if mode == "zip":
@@ -146,11 +99,53 @@ def cells(data: dict, sets: list[str] | None = None) -> list[Cell]:
         settings = dict(zip(keys, combo))
         cell_data = copy.deepcopy(data)
         for key, value in settings.items():
-            _set(cell_data, key, value)
+            set_in(cell_data, key, value)
         cid = f"{i:03d}-" + "-".join(_label(k, v) for k, v in settings.items())
         try:
-            cfg = config.from_dict(SweepConfig, cell_data)
+            cfg = loader.from_dict(SweepConfig, cell_data)
         except ConfigError as e:
             raise ConfigError(f"grid cell {cid}: {e}") from None
         out.append(Cell(cid, settings, cfg))
     return out
+
+
+def grid(cfg_or_path: Any, sets: list[str] | None = None, controller: str | Registered | Controller | None = None,
+         out: str | Path | None = None, progress: bool = True, overwrite: bool = False) -> dict[str, Result]:
+    """Runs every cell of a grid config (a ``grid:`` section and/or ``--set`` axes).
+
+    Every cell's config is validated before any work. Cells that differ only in traced settings
+    (``config.TRACED``), trials or seed share one compiled program and run as one rollout, their trials
+    side by side in the same lane batches (``sweep.run_cells``); each cell's trials are those it runs
+    alone (up to float32 round-off from the lane positions they get). A cell's ``provenance.time`` is
+    its rollout's, and ``provenance.rollout`` lists the cells that shared it. With ``out``:
+    ``out/cells/<cell id>/`` run directories, ``grid.json`` (cell id → settings and metrics),
+    ``grid.md`` (a table) and ``grid.png``.
+    """
+    data = _mapping(cfg_or_path)
+    all_cells = cells(data, sets)
+    path = rundir.create(out, "grid", overwrite) if out is not None else None
+    ctrl = registry.resolve(controller)
+    name = label(ctrl)
+    groups: dict = {}
+    for cell in all_cells:
+        groups.setdefault(ProgramKey.of(cell.config, ctrl), []).append(cell)
+    runs, rows = {}, {}
+    for g, group in enumerate(groups.values()):
+        ids = [c.id for c in group]
+        if progress:
+            print(f"rollout {g + 1}/{len(groups)}: {len(ids)} cell(s), {', '.join(ids)}", flush=True)
+        age = provenance.process_age_s()
+        with provenance.timing() as timed:
+            arrays = sweep.run_cells([c.config for c in group], ctrl, report.Progress() if progress else None)
+        for cell, a in zip(group, arrays):
+            where = None if path is None else rundir.create(path / "cells" / cell.id, "robustness")
+            runs[cell.id] = _finish(cell.config, name, a, timed, age, where, extra={"rollout": ids})
+    for cell in all_cells:  # in the grid's order
+        rows[cell.id] = {"settings": cell.settings, "metrics": runs[cell.id].metrics}
+    if path is not None:
+        from kmfdq.output import plots  # matplotlib only when figures are written
+
+        plots.grid_figure(rows, path / "grid.png")
+        rundir.write_atomic(path / "grid.md", report.grid_table(rows) + "\n")
+        rundir.write_atomic(path / "grid.json", json.dumps(rows, indent=2) + "\n")  # last: the grid is complete
+    return runs

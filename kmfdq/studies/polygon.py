@@ -7,14 +7,23 @@ angles are read from the simulator for Fig. 5 only.
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from kmfdq.algebra import dq, quat
-from kmfdq.controllers import registry
-from kmfdq.harness import results, rollout
+from kmfdq._runtime import compile_cache, xla_flags
 from kmfdq.config import PolygonConfig
+from kmfdq.config.keys import ProgramKey
+from kmfdq.controllers import registry
+from kmfdq.controllers.registry import Registered, Settings
+from kmfdq.errors import check
+from kmfdq.harness import results, rollout
+from kmfdq.output import rundir
+from kmfdq.studies.study import Result, load
 
 CHUNK = 10
 
@@ -26,10 +35,14 @@ def target_poses(cfg: PolygonConfig) -> jnp.ndarray:
     return dq.from_rt(r, pos.astype(r.dtype))
 
 
-def run(cfg: PolygonConfig, controller: str = "kmfdq") -> dict:
-    """Reaches each target in turn with the named controller; returns per-target traces and results."""
-    ctrl = registry.build(controller, cfg)
-    ro = rollout.make_rollout(cfg.arm, cfg.primitive, ctrl, CHUNK, devices=1)  # one trial
+def run(cfg: PolygonConfig, controller: "str | Registered | None" = None) -> dict:
+    """Reaches each target in turn with a registered controller (None: KMF-DQ); returns per-target traces
+    and results."""
+    spec = registry.resolve(controller)
+    check(isinstance(spec, Registered), "controller", "a registered controller (the polygon builds it from the config)")
+    ctrl = spec.build(cfg)
+    key = ProgramKey("", Settings.of(cfg), CHUNK, 1, devices=1)  # one trial, the controller's settings as constants
+    ro = rollout.make_rollout(key, ctrl)
     dtype = jnp.zeros(()).dtype
     arms = rollout.nominal_setup(cfg.arm, 1, cfg.budget, dtype, cfg.primitive)
     q0 = jnp.deg2rad(jnp.asarray([cfg.start_deg], dtype))
@@ -76,3 +89,21 @@ def arrays(r: dict) -> dict:
         for k in ("target", "dist", "tau", "pose", "qpos"):
             out[f"t{i + 1}_{k}"] = s[k]
     return out
+
+
+def study(cfg_or_path: Any, controller: "str | Registered | None" = None, out: str | Path | None = None,
+          overwrite: bool = False) -> Result:
+    """The polygon experiment as a study: ``metrics`` (per target: reached, steps, errors) and ``arrays``;
+    with ``out``, a run directory with the config, metrics, arrays and Figs. 3–6."""
+    xla_flags.apply_if_unstarted()
+    cfg = load(cfg_or_path, PolygonConfig)
+    path = rundir.create(out, "polygon", overwrite) if out is not None else None
+    compile_cache.enable()
+    r = run(cfg, controller)
+    m, a = metrics(r), arrays(r)
+    if path is not None:
+        from kmfdq.output import plots  # matplotlib only when figures are written
+
+        plots.polygon_figures(r, path)
+        rundir.save(path, cfg, m, a)
+    return Result(cfg, m, a, path)

@@ -1,33 +1,33 @@
-"""The Python entry point: config → study → metrics, arrays, and (optionally) a run directory.
+"""One study: config → trials → metrics, arrays, and (optionally) a run directory.
 
     import kmfdq
     result = kmfdq.run("configs/robustness.yaml", out="runs/robustness")
     result.metrics["success_rate"], result.arrays["done_step"]
 
-``run`` takes a config (a path, a dict or a :class:`~kmfdq.config.SweepConfig`) and a controller
-(a name of ``config.CONTROLLERS``, any :class:`~kmfdq.controllers.kmf_dq.Controller`, or None for
-KMF-DQ). ``compare`` runs several controllers on identical trials; ``adaptation`` does so in each
-of several scenarios (events, a noisy camera); ``grid`` runs a grid's cells. The CLIs in
-``experiments/`` are thin wrappers over these functions.
+``run`` takes a config (a path, a dict or a :class:`~kmfdq.config.SweepConfig`) and a controller (a
+registered name, a :class:`~kmfdq.controllers.registry.Registered` entry, any
+:class:`~kmfdq.controllers.contract.Controller`, or None for KMF-DQ), resolved here once
+(``registry.resolve``) and passed down as that object.
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
-import json
 import signal
 import threading
 from pathlib import Path
 from typing import Any
 
-from kmfdq.harness import checkpoint, processes, results, sweep
 from kmfdq import config
+from kmfdq._runtime import xla_flags
+from kmfdq.config import SweepConfig
+from kmfdq.controllers import registry
+from kmfdq.controllers.contract import Controller
+from kmfdq.controllers.registry import Registered
+from kmfdq.errors import ConfigError, check
+from kmfdq.harness import checkpoint, processes, results, sweep
 from kmfdq.output import provenance, report, rundir
-from kmfdq.studies import grids as grid_  # (study.grid is the function)
-from kmfdq.config import AdaptationConfig, CompareConfig, SweepConfig
-from kmfdq.controllers.kmf_dq import Controller
-from kmfdq.errors import check
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,7 +51,7 @@ def load(cfg_or_path: Any, cls: type = SweepConfig):
     raise TypeError(f"expected a config path, dict or {cls.__name__}, got {type(cfg_or_path).__name__}")
 
 
-def run(cfg_or_path: Any, controller: str | Controller | None = None, out: str | Path | None = None,
+def run(cfg_or_path: Any, controller: str | Registered | Controller | None = None, out: str | Path | None = None,
         progress: bool = True, overwrite: bool = False, resume: bool = False) -> Result | dict[str, Result]:
     """Runs one study; writes a run directory (config, metrics, arrays, success figure) when ``out`` is given.
 
@@ -68,23 +68,24 @@ def run(cfg_or_path: Any, controller: str | Controller | None = None, out: str |
     study; another process returns its own block's arrays with empty metrics. Several processes do
     not checkpoint.
     """
+    xla_flags.apply_if_unstarted()
     if isinstance(cfg_or_path, (dict, str, Path)):
         cfg_or_path = _mapping(cfg_or_path)  # a file is read once
-        if grid_.is_grid(cfg_or_path):
+        if "grid" in cfg_or_path:
+            from kmfdq.studies import grids
+
             if resume:
-                raise config.ConfigError(grid_.NO_RESUME)
-            return grid(cfg_or_path, None, controller, out, progress, overwrite)
+                raise ConfigError(grids.NO_RESUME)
+            return grids.grid(cfg_or_path, None, controller, out, progress, overwrite)
     cfg = load(cfg_or_path)
+    ctrl = registry.resolve(controller)
+    name = label(ctrl)
     procs, me = processes.count(), processes.index()
     if procs > 1:
         check(cfg.trials.n >= procs, "trials.n", f"at least one trial per process ({procs} processes)")
         check(not resume, "--resume", "one process (a study on several processes does not checkpoint)")
     writes = out is not None and me == 0
     path = rundir.claim(out, "robustness", overwrite, resume) if writes else None
-    if controller is None or isinstance(controller, str):
-        name = ctrl = controller or "kmfdq"  # by name: its numeric settings traced (registry.family)
-    else:
-        name, ctrl = "custom", controller
     saver = None
     if path is not None and procs == 1:
         saver = sweep.Saver(path / checkpoint.NAME, checkpoint.meta(cfg, name, sweep.device_count()),
@@ -105,10 +106,15 @@ def run(cfg_or_path: Any, controller: str | Controller | None = None, out: str |
     return result
 
 
+def label(controller: Registered | Controller) -> str:
+    """The name a study's metrics give its controller: the registered name, or ``custom``."""
+    return controller.name if isinstance(controller, Registered) else "custom"
+
+
 def _finish(cfg: SweepConfig, name: str, arrays: dict, timed: dict, age, path: Path | None, procs: int = 1,
             extra: dict | None = None) -> Result:
     """A study's metrics (with provenance) from its arrays, and its run directory when ``path`` is given."""
-    m = {"controller": name, **results.metrics(cfg.trials.budget, arrays, cfg.controller.sigma),
+    m = {"controller": name, **results.metrics(cfg.trials.budget, arrays, cfg.task.sigma),
          "wall_s": timed["wall_s"], "devices": sweep.device_count() * procs, "processes": procs,
          "provenance": provenance.collect(rundir.config_yaml(cfg), timed, age)}
     m["provenance"].update(extra or {})
@@ -139,47 +145,6 @@ def _stop_on_sigint(saver):
         signal.signal(signal.SIGINT, previous)
 
 
-def grid(cfg_or_path: Any, sets: list[str] | None = None, controller: str | Controller | None = None,
-         out: str | Path | None = None, progress: bool = True, overwrite: bool = False) -> dict[str, Result]:
-    """Runs every cell of a grid config (``kmfdq.studies.grids``: a ``grid:`` section and/or ``--set`` axes).
-
-    Every cell's config is validated before any work. Cells that differ only in traced settings
-    (``config.TRACED``), trials or seed share one compiled program and run as one rollout, their trials
-    side by side in the same lane batches (``sweep.run_cells``); each cell's trials are those it runs
-    alone (up to float32 round-off from the lane positions they get). A cell's ``provenance.time`` is
-    its rollout's, and ``provenance.rollout`` lists the cells that shared it. With ``out``:
-    ``out/cells/<cell id>/`` run directories, ``grid.json`` (cell id → settings and metrics),
-    ``grid.md`` (a table) and ``grid.png``.
-    """
-    data = _mapping(cfg_or_path)
-    cells = grid_.cells(data, sets)
-    path = rundir.create(out, "grid", overwrite) if out is not None else None
-    name = controller if isinstance(controller, str) else "kmfdq" if controller is None else "custom"
-    groups: dict = {}
-    for cell in cells:
-        groups.setdefault(config.program_key(cell.config, name), []).append(cell)
-    runs, rows = {}, {}
-    for g, group in enumerate(groups.values()):
-        ids = [c.id for c in group]
-        if progress:
-            print(f"rollout {g + 1}/{len(groups)}: {len(ids)} cell(s), {', '.join(ids)}", flush=True)
-        age = provenance.process_age_s()
-        with provenance.timing() as timed:
-            arrays = sweep.run_cells([c.config for c in group], controller, report.Progress() if progress else None)
-        for cell, a in zip(group, arrays):
-            where = None if path is None else rundir.create(path / "cells" / cell.id, "robustness")
-            runs[cell.id] = _finish(cell.config, name, a, timed, age, where, extra={"rollout": ids})
-    for cell in cells:  # in the grid's order
-        rows[cell.id] = {"settings": cell.settings, "metrics": runs[cell.id].metrics}
-    if path is not None:
-        from kmfdq.output import plots
-
-        plots.grid_figure(rows, path / "grid.png")
-        rundir.write_atomic(path / "grid.md", report.grid_table(rows) + "\n")
-        rundir.write_atomic(path / "grid.json", json.dumps(rows, indent=2) + "\n")  # last: the grid is complete
-    return runs
-
-
 def _mapping(cfg_or_path: Any) -> dict:
     """A config path or mapping as a plain mapping (for grids, whose cells are built from it)."""
     if isinstance(cfg_or_path, dict):
@@ -187,58 +152,3 @@ def _mapping(cfg_or_path: Any) -> dict:
     return config.read(cfg_or_path)
 
 
-def compare(cfg_or_path: Any, out: str | Path | None = None, progress: bool = True,
-            overwrite: bool = False) -> dict[str, Result]:
-    """Runs each controller of a :class:`~kmfdq.config.CompareConfig` on the same trials.
-
-    Same seed, so the same starts, targets, arms and controller keys for every controller. With
-    ``out``: ``out/<controller>/`` run directories, ``compare.json`` (controller → metrics),
-    ``compare.md`` (a table) and ``compare.png`` (fraction reached vs primitives spent).
-    """
-    cfg = load(cfg_or_path, CompareConfig)
-    path = rundir.create(out, "compare", overwrite) if out is not None else None
-    study = cfg.study()
-    runs = {}
-    for name in cfg.controllers:
-        if progress:
-            print(f"{name}:", flush=True)
-        runs[name] = run(study, name, None if path is None else path / name, progress)
-    if path is not None:
-        from kmfdq.output import plots
-
-        metrics = {k: r.metrics for k, r in runs.items()}
-        plots.compare_curves(study.trials.budget, {k: r.arrays for k, r in runs.items()}, path / "compare.png")
-        rundir.write_atomic(path / "config.yaml", rundir.config_yaml(cfg))
-        rundir.write_atomic(path / "compare.md", report.compare_table(metrics) + "\n")
-        rundir.write_atomic(path / "compare.json", json.dumps(metrics, indent=2) + "\n")  # last: the comparison is complete
-    return runs
-
-
-def adaptation(cfg_or_path: Any, out: str | Path | None = None, progress: bool = True,
-               overwrite: bool = False) -> dict[str, dict[str, Result]]:
-    """Runs every controller of an :class:`~kmfdq.config.AdaptationConfig` in every scenario, on identical trials.
-
-    With ``out``: ``out/<scenario>/<controller>/`` run directories, ``adaptation.json`` (scenario →
-    controller → metrics), ``adaptation.md`` (a table) and ``adaptation.png`` (distance to target vs
-    primitive per scenario, median and quartiles per controller, the change marked).
-    """
-    cfg = load(cfg_or_path, AdaptationConfig)
-    path = rundir.create(out, "adaptation", overwrite) if out is not None else None
-    runs: dict[str, dict[str, Result]] = {}
-    for sc in cfg.scenarios:
-        study_cfg = cfg.study(sc)
-        runs[sc.name] = {}
-        for name in cfg.controllers:
-            if progress:
-                print(f"{sc.name} / {name}:", flush=True)
-            runs[sc.name][name] = run(study_cfg, name, None if path is None else path / sc.name / name, progress)
-    if path is not None:
-        from kmfdq.output import plots
-
-        metrics = {s: {c: r.metrics for c, r in rs.items()} for s, rs in runs.items()}
-        plots.adaptation_curves(cfg, {s: {c: r.arrays for c, r in rs.items()} for s, rs in runs.items()},
-                                path / "adaptation.png")
-        rundir.write_atomic(path / "config.yaml", rundir.config_yaml(cfg))
-        rundir.write_atomic(path / "adaptation.md", report.adaptation_table(metrics) + "\n")
-        rundir.write_atomic(path / "adaptation.json", json.dumps(metrics, indent=2) + "\n")  # last: complete
-    return runs
