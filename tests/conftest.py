@@ -17,19 +17,19 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-# The tests import the in-tree package even when it is not pip-installed.
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
+from kmfdq._runtime import xla_flags
+
+xla_flags.apply_if_unstarted()  # the XLA flags a study sets, so that this process computes as the CLI's children do
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
 from hypothesis import HealthCheck, settings  # noqa: E402
 
 from kmfdq._runtime import compile_cache  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
 
 # Every program is cached (the suite is many small compiles), in $JAX_COMPILATION_CACHE_DIR or
 # the git-ignored <repo>/.jax_cache.

@@ -5,8 +5,22 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from kmfdq.cli.main import main as kmfdq_main
 from kmfdq.sim import mjx_arm
 from kmfdq.sim import primitives as P
+
+
+class Command:
+    """One subcommand of the ``kmfdq`` command line, called in this process: ``robustness.main(argv)``."""
+
+    def __init__(self, name: str):
+        self.name = name
+
+    def main(self, argv: list[str]) -> dict:
+        return kmfdq_main([self.name, *argv])
+
+
+robustness, compare, adaptation, polygon = Command("run"), Command("compare"), Command("adapt"), Command("polygon")
 
 
 # The small study the harness tests share (one controller/arm/chunk setting, so they share compiled

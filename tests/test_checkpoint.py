@@ -73,17 +73,15 @@ def test_ctrl_c_checkpoints_and_prints_how_to_resume(full, tmp_path):
     cfg_path, ref = full
     out = tmp_path / "stopped"
     p = child(f"""
-import os, signal, sys
-sys.path.insert(0, {str(ROOT / "experiments")!r})
+import os, signal
 from kmfdq.cli import common as cli
+from kmfdq.cli.main import main
 from kmfdq.output import report
-import robustness
 def progress(t, h, done, n):
     if t == 8:
         os.kill(os.getpid(), signal.SIGINT)  # as a Ctrl-C would
 report.Progress = lambda: progress
-sys.argv = ["robustness.py"]
-cli.guarded(lambda: robustness.main(["--config", {str(cfg_path)!r}, "--out", {str(out)!r}]))
+cli.guarded(lambda: main(["run", {str(cfg_path)!r}, "--out", {str(out)!r}]), argv0="kmfdq")
 """, tmp_path)
     assert p.returncode == 130, p.stderr[-2000:]
     assert "Traceback" not in p.stderr and f"--out {out} --resume" in p.stderr, p.stderr

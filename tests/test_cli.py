@@ -14,10 +14,7 @@ from kmfdq import errors
 from kmfdq.output import report, rundir
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "experiments"))
-import compare  # noqa: E402  (the CLIs under test)
-import polygon  # noqa: E402
-import robustness  # noqa: E402
+from support import compare, polygon, robustness  # the CLIs under test
 
 
 def fails(main, argv, capsys):
@@ -104,7 +101,7 @@ def test_a_cli_exits_at_once_and_still_under_a_profiler(tmp_path):
     """``cli.run``: atexit handlers run and output is flushed before the quick exit; under cProfile the
     normal exit, so that the profile is written."""
     script = tmp_path / "cli_main.py"
-    script.write_text("import atexit, sys\nfrom kmfdq import cli\n"
+    script.write_text("import atexit, sys\nfrom kmfdq.cli import common as cli\n"
                       "atexit.register(lambda: print('atexit ran', flush=True))\n"
                       "cli.run(lambda: print('main ran', end='; '))\n")
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -143,3 +140,67 @@ def test_progress_is_silent_off_a_terminal(capsys):
         bar(steps, 40, done, 2)
     bar(40, 40, 2, 2)  # after the end: ignored
     assert capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize("command", [["--help"], ["run", "--help"], ["compare", "--help"], ["adapt", "--help"],
+                                     ["polygon", "--help"]], ids=lambda c: c[0] if c[0] != "--help" else "kmfdq")
+def test_kmfdq_and_each_subcommand_say_what_they_do(command):
+    p = subprocess.run([sys.executable, "-m", "kmfdq", *command], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.startswith("usage: kmfdq") and len(p.stdout.splitlines()) > 5
+    if command == ["--help"]:
+        assert all(f"    {name}" in p.stdout for name in ("run", "compare", "adapt", "polygon"))
+
+
+def test_the_kmfdq_command_reports_bad_input_in_one_line(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump({"controller": {"k": 0}}))
+    for argv, expected in ((["run", str(bad)], "kmfdq: error: controller.k: expected k ≥ 1"),
+                           (["run", str(bad), "--set", "trials.n=0"], "kmfdq: error: trials.n: expected at least 1"),
+                           (["run"], "error: a config file is required")):
+        p = subprocess.run([sys.executable, "-m", "kmfdq", *argv], cwd=ROOT, capture_output=True, text=True,
+                           timeout=120)
+        assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+        assert expected in p.stderr.strip().splitlines()[-1], p.stderr
+
+
+def test_a_renamed_key_warns_in_one_line_on_the_command_line(tmp_path):
+    cfg = tmp_path / "old.yaml"
+    cfg.write_text(yaml.safe_dump({"controller": {"sigma": 0}}))
+    p = subprocess.run([sys.executable, "-m", "kmfdq", "run", str(cfg)], cwd=ROOT, capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 2
+    assert p.stderr.splitlines() == ["kmfdq: warning: controller.sigma is deprecated: use task.sigma",
+                                     "kmfdq: error: task.sigma: expected a termination accuracy σ > 0"], p.stderr
+
+
+XLA_PROBE = """import os
+before = os.environ.get("XLA_FLAGS", "")
+import kmfdq, kmfdq.studies.study, jax
+after_import = os.environ.get("XLA_FLAGS", "")
+from kmfdq._runtime import xla_flags
+print(repr(before), repr(after_import), xla_flags.apply_if_unstarted(), repr(os.environ.get("XLA_FLAGS", "")))
+"""
+
+
+@pytest.mark.parametrize("env, expected", [
+    ({}, ["''", "''", "True", "'--xla_cpu_use_fusion_emitters=false'"]),
+    ({"KMFDQ_XLA_FLAGS": "0"}, ["''", "''", "False", "''"]),
+    ({"XLA_FLAGS": "--xla_cpu_use_fusion_emitters=true"},
+     ["'--xla_cpu_use_fusion_emitters=true'"] * 2 + ["False", "'--xla_cpu_use_fusion_emitters=true'"]),
+], ids=["default", "opted-out", "users-own-flag"])
+def test_importing_kmfdq_sets_no_xla_flag_and_a_study_sets_it_before_jax_starts(env, expected):
+    clean = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "KMFDQ_XLA_FLAGS")}
+    p = subprocess.run([sys.executable, "-c", XLA_PROBE], cwd=ROOT, capture_output=True, text=True, timeout=120,
+                       env={**clean, **env})
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split() == expected
+
+
+def test_a_study_after_jax_started_leaves_the_flags_alone():
+    code = ("import os, jax; jax.numpy.zeros(1).block_until_ready()\n"
+            "from kmfdq._runtime import xla_flags\n"
+            "print(xla_flags.apply_if_unstarted(), repr(os.environ.get('XLA_FLAGS', '')))")
+    clean = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "KMFDQ_XLA_FLAGS")}
+    p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120, env=clean)
+    assert p.returncode == 0 and p.stdout.split() == ["False", "''"], p.stderr

@@ -1,7 +1,6 @@
 """``kmfdq.compare`` and ``experiments/compare.py``: every controller on identical trials."""
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -10,18 +9,17 @@ import yaml
 
 from kmfdq import config
 from kmfdq.harness import results
-from kmfdq.studies import study
+from kmfdq.studies import comparison, study
 from support import SMALL, TRAJECTORY
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "experiments"))
 
 
 def test_compare_runs_each_controller_on_identical_trials(tmp_path):
     # The model-free three; model_based's own end-to-end study is in test_model_based (one compile
     # fewer of the heaviest program, for the same assertions).
     names = ["kmfdq", "broyden", "kmf_linear"]
-    runs = study.compare({**SMALL, "controllers": names}, out=tmp_path / "cmp", progress=False)
+    runs = comparison.compare({**SMALL, "controllers": names}, out=tmp_path / "cmp", progress=False)
     assert list(runs) == names
     for name in ("compare.json", "compare.md", "compare.png", "config.yaml"):
         assert (tmp_path / "cmp" / name).is_file(), name
@@ -42,10 +40,10 @@ def test_compare_runs_each_controller_on_identical_trials(tmp_path):
 
 
 def test_unknown_controller_is_a_config_error_naming_the_key(tmp_path):
-    import compare
+    from support import compare
 
     bad = tmp_path / "bad.yaml"
     bad.write_text(yaml.safe_dump({**SMALL, "controllers": ["kmfdq", "pid"]}))
-    with pytest.raises(config.ConfigError, match=r"^controllers\[1\]: expected one of .*'pid'"):
+    with pytest.raises(config.ConfigError, match=r"^controllers\[1\]: expected a registered controller, one of .*'pid'"):
         compare.main(["--config", str(bad), "--out", str(tmp_path / "never")])
     assert not (tmp_path / "never").exists()

@@ -39,8 +39,8 @@ def test_defaults_fill_omitted_keys():
         ({"trials": {"n": -1}}, "trials.n", "at least 1"),
         ({"trials": {"budget": 0}}, "trials.budget", "budget"),
         ({"controller": {"k": 300}}, "controller.k", "k ≤ controller.memory"),
-        ({"controller": {"sigma": 0}}, "controller.sigma", "σ > 0"),
-        ({"controller": {"sigma": -0.1}}, "controller.sigma", "σ > 0"),
+        ({"task": {"sigma": 0}}, "task.sigma", "σ > 0"),
+        ({"task": {"sigma": -0.1}}, "task.sigma", "σ > 0"),
         ({"controller": {"initial_explore": 2}}, "controller.initial_explore", "at least k"),
         ({"controller": {"regression": {"tol": "small"}}}, "controller.regression.tol", "a number"),
         ({"arm": {"link_masses": [0.5, -1, 0.5]}}, "arm.link_masses", "masses > 0"),
@@ -72,7 +72,7 @@ def test_defaults_fill_omitted_keys():
         ({"arm": {"preset": "planar2"}, "controller": {"k": 4, "initial_explore": 3}}, "controller.initial_explore",
          "at least k"),
         ({"arm": {"timestep": float("nan")}}, "arm.timestep", "finite"),
-        ({"trials": {"budget": 500}}, "controller.memory", "room for every primitive"),
+        ({"trials": {"budget": 500}, "controller": {"memory": 256}}, "controller.memory", "room for every primitive"),
         ({"trials": {"start_low_deg": [0, 0, 0], "start_high_deg": [-1, 0, 0]}}, "trials.start_high_deg", "bounds"),
     ],
 )
@@ -120,3 +120,53 @@ def test_top_level_must_be_a_mapping(tmp_path):
     p.write_text("- 1\n- 2\n")
     with pytest.raises(config.ConfigError, match="^config:"):
         config.load(p)
+
+
+def test_renamed_keys_still_load_with_one_warning_naming_the_new_key():
+    from kmfdq.config.loader import KeyRenamed
+
+    with pytest.warns(KeyRenamed, match=r"^controller\.sigma is deprecated: use task\.sigma$"):
+        cfg = config.from_dict(config.SweepConfig, {"controller": {"sigma": 0.02, "k": 5}})
+    assert cfg.task.sigma == 0.02 and cfg.controller.k == 5
+    with pytest.warns(KeyRenamed, match="controller.confirm"):
+        overrides, _ = config.parse_sets(["controller.confirm=2"])
+    assert overrides == {"task.confirm": 2}
+    with pytest.warns(KeyRenamed), pytest.raises(config.ConfigError, match=r"^task\.sigma: expected one value"):
+        config.from_dict(config.SweepConfig, {"controller": {"sigma": 0.02}, "task": {"sigma": 0.03}})
+
+
+def test_memory_is_derived_from_the_budget_and_a_small_one_is_still_named():
+    derived = lambda data: config.from_dict(config.SweepConfig, data).controller.memory
+    assert derived({}) == 160  # 8 + 100 + 40, rounded up to 32
+    assert derived({"trials": {"budget": 150}}) == 224 and derived({"trials": {"budget": 500}}) == 576
+    assert derived({"trials": {"budget": 150}, "controller": {"reexplore_max": 0}}) == 160
+    assert derived({"controller": {"memory": 300}}) == 300
+    with pytest.raises(config.ConfigError, match=r"controller\.memory: expected room for every primitive .* = 548"):
+        config.from_dict(config.SweepConfig, {"trials": {"budget": 500}, "controller": {"memory": 256}})
+    # --set KEY=null restores the derived default
+    values, _ = config.parse_sets(["controller.memory=null", "trials.budget=150"])
+    data = config.with_overrides({"controller": {"memory": 300}}, values)
+    assert derived(data) == 224
+
+
+def test_the_shipped_configs_write_out_only_what_differs_from_the_defaults():
+    import copy
+
+    for path in sorted((ROOT / "configs").rglob("*.yaml")):
+        data = config.read(path)
+        cls = (config.AdaptationConfig if "scenarios" in data else config.PolygonConfig if "targets" in data
+               else config.SweepConfig)
+        if "grid" in data:  # a grid's settings are its cells' (configs/grids: one memory for every cell)
+            continue
+        resolved = config.to_dict(config.from_dict(cls, data))
+        for section, values in data.items():
+            for key in (values if isinstance(values, dict) else {}):
+                if isinstance(values[key], dict):
+                    continue
+                less = copy.deepcopy(data)
+                del less[section][key]
+                try:
+                    same = config.to_dict(config.from_dict(cls, less)) == resolved
+                except config.ConfigError:
+                    same = False
+                assert not same, f"{path.relative_to(ROOT)}: {section}.{key} is its default"

@@ -1,19 +1,15 @@
 """The KMF-DQ controller in isolation: pose-only inputs, holding, exploring, recording, surprise."""
 
-import ast
 import dataclasses
-import subprocess
-import sys
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from kmfdq.controllers import kmf_dq
 from kmfdq.algebra import dq, quat
-from kmfdq.config import ControllerConfig
+from kmfdq.config import ControllerConfig, TaskConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 CFG = ControllerConfig(k=4, memory=16, initial_explore=4, reexplore_count=2, reexplore_max=3)
@@ -54,7 +50,7 @@ def test_holds_at_target_and_freezes():
 
 
 def test_confirm_looks_again_before_holding():
-    ctrl = kmf_dq.kmfdq(dataclasses.replace(CFG, confirm=2), n_joints=3, tau_max=10.0)
+    ctrl = kmf_dq.kmfdq(CFG, n_joints=3, tau_max=10.0, task=TaskConfig(confirm=2))
     p = pose(0.1, [0.5, 0.2, 0.0])
     near = dq.mul(p, pose(1e-4, [1e-4, 0, 0]))
     s = ctrl.init(jax.random.key(1), p)

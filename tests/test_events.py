@@ -167,7 +167,7 @@ def test_a_trial_runs_as_without_its_event_up_to_the_event():
     assert ran.sum() >= 6
     # The exploration is the same draws, bit for bit; after it, the two programs (a model per step with
     # events, one per chunk without) agree up to XLA's round-off, which DQreg's stopping test grows to
-    # ~1e-4 N·m (README, Reproducibility), until primitive s runs on the heavier arm.
+    # ~1e-4 N·m (docs/reproducibility.md), until primitive s runs on the heavier arm.
     explore = SMALL["controller"]["initial_explore"]
     np.testing.assert_array_equal(payload["tau_trace"][:, :explore], base["tau_trace"][:, :explore])
     np.testing.assert_allclose(payload["tau_trace"][:, :s + 1], base["tau_trace"][:, :s + 1], atol=1e-3)
@@ -192,7 +192,7 @@ ADAPT = {**{k: v for k, v in PAYLOAD.items() if k != "events"}, "controllers": [
     ({"scenarios": [{"name": "a", "observation": {"noise_orientation_deg": -1}}]},
      "scenarios[0].observation.noise_orientation_deg", "≥ 0"),
     ({"scenarios": [{"name": "a", "set": ["controller.bogus=1"]}]}, "scenarios[0].set", "a setting of the config"),
-    ({"scenarios": [{"name": "a", "set": ["controller.confirm=0"]}]}, "scenarios[0].set", "≥ 1 looks"),
+    ({"scenarios": [{"name": "a", "set": ["task.confirm=0"]}]}, "scenarios[0].set", "≥ 1 looks"),
 ])
 def test_bad_adaptation_config_names_the_key(change, key, expected):
     with pytest.raises(ConfigError) as e:
@@ -201,13 +201,10 @@ def test_bad_adaptation_config_names_the_key(change, key, expected):
 
 
 def test_adaptation_cli_writes_every_scenario_and_controller(tmp_path):
-    import sys
-    from pathlib import Path
 
     import yaml
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-    import adaptation  # the CLI under test
+    from support import adaptation  # the CLI under test
 
     path = tmp_path / "adapt.yaml"
     path.write_text(yaml.safe_dump(ADAPT))

@@ -13,6 +13,7 @@ from kmfdq.algebra import dq, quat
 from kmfdq.controllers import registry
 from kmfdq.harness import results, rollout
 from kmfdq.config import ControllerConfig, Primitive, SweepConfig
+from kmfdq.controllers.contract import Actuation
 from kmfdq.controllers.kmf_dq import from_tangent, kmfdq
 from kmfdq.sim.arm import Arm
 
@@ -56,8 +57,8 @@ def test_the_gravity_torque_holds_the_arm_and_no_torque_lets_it_sag(model, execu
     assert np.all(np.abs(g[:, 2]) > 1.0) and np.allclose(g[:, :2], 0, atol=1e-9)  # only joint 3 carries load
     dtype = ambient_dtype()
     zero, none = jnp.zeros((4, 3), dtype), jnp.zeros((4, 0, 3), dtype)
-    start, sag, _ = execute(jnp.asarray(q, dtype), zero, primitives.Actuation(zero, none, none))
-    held = execute(jnp.asarray(q, dtype), zero, primitives.Actuation(jnp.asarray(g, dtype), none, none))[1]
+    start, sag, _ = execute(jnp.asarray(q, dtype), zero, Actuation(zero, none, none))
+    held = execute(jnp.asarray(q, dtype), zero, Actuation(jnp.asarray(g, dtype), none, none))[1]
     assert np.max(np.asarray(dq.dist(held, start))) < 1e-4
     assert np.min(np.asarray(dq.dist(sag, start))) > 0.05
 
@@ -178,12 +179,12 @@ def test_on_the_mjx_arm_the_looks_find_the_gravity_torque_without_the_model():
     from kmfdq.harness import sweep, trials
 
     cfg = small_gravity_cfg("learned")
-    ctrl = registry.build("kmfdq", cfg)
+    ctrl = registry.get("kmfdq").build(cfg)
     assert ctrl.actuation is not None and ctrl.watch is not None
-    assert registry.build("kmfdq", SweepConfig()).watch is None
+    assert registry.get("kmfdq").build(SweepConfig()).watch is None
     ro = sweep.programs(cfg, ctrl)
     d = trials.sample(cfg, jnp.arange(4))
-    setup = rollout.setup_of(d, 100, cfg.controller.sigma, rollout.Physics.of(cfg.arm, cfg.primitive, 1))
+    setup = rollout.setup_of(d, 100, cfg.task.sigma, rollout.Physics.of(cfg.arm, cfg.primitive, 1))
     targets = ro.fk(setup, d.q_target)
     carry = ro.start(setup, d.q_start, d.key)
     carry, trace, _ = ro.run_chunk(setup, targets, carry)

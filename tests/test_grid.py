@@ -1,7 +1,6 @@
 """Grids: cells from a ``grid:`` section or ``--set``, validated before any work; a small grid end to end."""
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -11,24 +10,23 @@ import yaml
 from kmfdq import config, errors
 from kmfdq.studies import grids, study
 from kmfdq.controllers import registry
-from kmfdq.harness import sweep
+from kmfdq.harness import family, sweep
 from support import SMALL, TRAJECTORY
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "experiments"))
-import robustness  # noqa: E402
+from support import robustness  # the CLI under test
 
 
 def test_product_and_zip_expand_and_each_cell_is_a_validated_config():
-    data = {**SMALL, "grid": {"axes": {"controller.sigma": [0.01, 0.02], "controller.k": [2, 3, 4]}}}
+    data = {**SMALL, "grid": {"axes": {"task.sigma": [0.01, 0.02], "controller.k": [2, 3, 4]}}}
     cells = grids.cells(data)
     assert len(cells) == 6 and len({c.id for c in cells}) == 6
-    assert [(c.config.controller.sigma, c.config.controller.k) for c in cells][:3] == [(0.01, 2), (0.01, 3), (0.01, 4)]
-    assert cells[4].settings == {"controller.sigma": 0.02, "controller.k": 3}
+    assert [(c.config.task.sigma, c.config.controller.k) for c in cells][:3] == [(0.01, 2), (0.01, 3), (0.01, 4)]
+    assert cells[4].settings == {"task.sigma": 0.02, "controller.k": 3}
     assert all(c.config.trials.n == SMALL["trials"]["n"] for c in cells)  # the rest of the config is kept
-    zipped = grids.cells({**SMALL, "grid": {"mode": "zip", "axes": {"controller.sigma": [0.01, 0.02],
+    zipped = grids.cells({**SMALL, "grid": {"mode": "zip", "axes": {"task.sigma": [0.01, 0.02],
                                                                    "controller.k": [3, 4]}}})
-    assert [(c.config.controller.sigma, c.config.controller.k) for c in zipped] == [(0.01, 3), (0.02, 4)]
+    assert [(c.config.task.sigma, c.config.controller.k) for c in zipped] == [(0.01, 3), (0.02, 4)]
 
 
 def test_set_on_the_command_line_overrides_and_adds_axes():
@@ -44,10 +42,10 @@ def test_set_on_the_command_line_overrides_and_adds_axes():
     ({"axes": {"controller.k": 3}}, [], r"^grid\.axes\.controller\.k: expected a non-empty list"),
     ({"axes": {"controller.k": [3, "four"]}}, [], r"^grid cell 001-k=four: controller\.k: expected"),
     ({"axes": {"controller.k": [3, 0]}}, [], r"^grid cell 001-k=0: controller\.k: expected k ≥ 1"),
-    ({"mode": "zip", "axes": {"controller.k": [3, 4], "controller.sigma": [0.01]}}, [], r"^grid\.axes: expected lists of one length"),
+    ({"mode": "zip", "axes": {"controller.k": [3, 4], "task.sigma": [0.01]}}, [], r"^grid\.axes: expected lists of one length"),
     ({"mode": "cross", "axes": {"controller.k": [3]}}, [], r"^grid\.mode: expected one of"),
     ({"axes": {"controller.k": [3]}, "extra": 1}, [], r"^grid\.extra: expected one of"),
-    ({"max_cells": 4, "axes": {"controller.k": [3, 4, 5], "controller.sigma": [0.01, 0.02]}}, [],
+    ({"max_cells": 4, "axes": {"controller.k": [3, 4, 5], "task.sigma": [0.01, 0.02]}}, [],
      r"^grid: 6 cells exceed grid\.max_cells \(4\); set grid\.max_cells: 6"),
     ({}, ["controller.k"], r"^--set controller\.k: expected KEY=VALUE"),
 ])
@@ -84,14 +82,14 @@ def test_cells_differing_in_traced_settings_share_one_rollout_and_one_compiled_p
     """σ, the surprise rule and the re-exploration cap are traced: the four cells run as one rollout of
     one chunk program (settings that shape arrays make rollouts of their own: ``run_cells`` below).
     Here every cell's trials are those of its plain study, bit for bit (in general only up to float32
-    round-off from the lane positions a trial gets: README, Reproducibility)."""
-    axes = {"controller.sigma": [0.01, 0.03], "controller.surprise_ratio": [2.0, 0.5], "controller.reexplore_max": [4]}
+    round-off from the lane positions a trial gets: docs/reproducibility.md)."""
+    axes = {"task.sigma": [0.01, 0.03], "controller.surprise_ratio": [2.0, 0.5], "controller.reexplore_max": [4]}
     cells = grids.cells({**SMALL, "grid": {"axes": axes}})
-    runs = study.grid({**SMALL, "grid": {"axes": axes}}, progress=False)
+    runs = grids.grid({**SMALL, "grid": {"axes": axes}}, progress=False)
     ids = [c.id for c in cells]
     assert all(r.metrics["provenance"]["rollout"] == ids for r in runs.values())
-    fam = registry.family("kmfdq", cells[0].config)
-    assert sweep.programs(cells[0].config, fam).run_chunk._cache_size() == 1  # one compile for the four cells
+    fam = family.family(registry.get("kmfdq"), cells[0].config)
+    assert sweep.programs(cells[0].config, fam, registry.get("kmfdq")).run_chunk._cache_size() == 1  # one compile for the four cells
     for cell in (cells[3],):  # σ 0.03, ratio 0.5
         plain = study.run(cell.config, progress=False)
         for k in TRAJECTORY:
@@ -111,10 +109,10 @@ def test_cells_differing_in_the_arms_numbers_share_one_program_and_each_arm_is_i
             "primitive.brake_damping": [50.0, 20.0]}
     data = {**SMALL, "grid": {"mode": "zip", "axes": axes}}
     cells = grids.cells(data)
-    runs = study.grid(data, progress=False)
+    runs = grids.grid(data, progress=False)
     assert all(r.metrics["provenance"]["rollout"] == [c.id for c in cells] for r in runs.values())
-    fam = registry.family("kmfdq", cells[0].config)
-    assert sweep.programs(cells[1].config, fam).run_chunk._cache_size() == 1
+    fam = family.family(registry.get("kmfdq"), cells[0].config)
+    assert sweep.programs(cells[1].config, fam, registry.get("kmfdq")).run_chunk._cache_size() == 1
     a, b = (runs[c.id].arrays for c in cells)
     plain = study.run(cells[1].config, progress=False).arrays
     for k in TRAJECTORY:
@@ -139,10 +137,10 @@ def test_the_model_based_baseline_keeps_the_arms_numbers_as_constants():
     model-free controller's studies share one, whatever the arm's numbers, the brake or the events' primitives."""
     base = config.from_dict(config.SweepConfig, SMALL)
     other = config.replace(base, {"arm.damping": (0.5, 0.5, 0.5), "primitive.brake_damping": 20.0})
-    assert config.program_key(base) == config.program_key(other)
-    assert config.program_key(base, "model_based") != config.program_key(other, "model_based")
+    assert config.ProgramKey.of(base, registry.get("kmfdq")) == config.ProgramKey.of(other, registry.get("kmfdq"))
+    assert config.ProgramKey.of(base, registry.get("model_based")) != config.ProgramKey.of(other, registry.get("model_based"))
     late = [config.from_dict(config.SweepConfig, {**SMALL, "events": [{"at": at, "mass_scale": [1, 1, 2]}]})
             for at in (3, 9)]
-    assert config.program_key(late[0]) == config.program_key(late[1])
+    assert config.ProgramKey.of(late[0], registry.get("kmfdq")) == config.ProgramKey.of(late[1], registry.get("kmfdq"))
     with pytest.raises(ValueError, match="shape the compiled programs"):
         sweep.run_cells([base, other], "model_based")

@@ -14,7 +14,7 @@ import pytest
 from kmfdq.sim import mjx_arm
 from kmfdq import config
 from kmfdq.controllers import registry
-from kmfdq.harness import rollout, sweep
+from kmfdq.harness import family, rollout, sweep
 from kmfdq.studies import study
 from kmfdq.controllers import model_based as mb
 from kmfdq.config import SweepConfig
@@ -42,11 +42,11 @@ PLAN_RTOL_WHOLE, PLAN_RTOL_LIMITED = 0.05, 0.2
 def step():
     """init, then one control step (decide, the primitive on the MJX arm, record) of the eight trials."""
     dtype = ambient_dtype()
-    fam = registry.family("model_based", CFG)
-    ro = sweep.programs(CFG, fam)  # the programs of the small study below (sweep.run's): compiled once
-    knobs = [registry.knobs(fam, CFG)[k] for k in fam.knobs]
+    fam = family.family(registry.get("model_based"), CFG)
+    ro = sweep.programs(CFG, fam, registry.get("model_based"))  # the programs of the small study below (sweep.run's): compiled once
+    knobs = [family.knobs(fam, CFG)[k] for k in fam.knobs]
     arms = rollout.nominal_setup(CFG.arm, 8, 1, dtype)._replace(  # a budget of one control step
-        sigma=jnp.full((8,), CFG.controller.sigma, dtype), knobs=jnp.tile(jnp.asarray(knobs, dtype), (8, 1)))
+        sigma=jnp.full((8,), CFG.task.sigma, dtype), knobs=jnp.tile(jnp.asarray(knobs, dtype), (8, 1)))
     arms, q, goal = rollout.shard((arms, jnp.asarray(Q, dtype), jnp.asarray(GOAL, dtype)), ro.mesh)
     keys = rollout.shard(jax.random.split(jax.random.key(0), 8), ro.mesh)
     start = ro.start(arms, q, keys)
@@ -116,6 +116,6 @@ def test_small_study_reaches_most_targets():
     r = study.run(SMALL, "model_based", progress=False)
     a = r.arrays
     assert a["reached"].sum() >= 6, a["done_step"]
-    assert np.all(a["final_dist"][a["reached"]] < CFG.controller.sigma)
+    assert np.all(a["final_dist"][a["reached"]] < CFG.task.sigma)
     assert r.metrics["failures"]["nan"] == 0
     assert set(r.metrics["summary"]) == {"ik_residual", "goal_residual"}

@@ -2,7 +2,7 @@
 gradients and k > 6: test_regression_edges.py).
 
 Dtype-aware: run once as is (float32) and once with ``JAX_ENABLE_X64=1`` (float64). The problems are
-generated in float64 numpy by ``experiments/bench_regression.py``, which also holds the independent
+generated in float64 numpy by ``tests/reference/slsqp.py``, which holds the independent
 float64 reference objective (with analytic gradient) and the SLSQP driver; every residual below is
 re-evaluated with that reference, so float32 and float64 answers are judged on the same scale.
 """
@@ -10,7 +10,6 @@ re-evaluated with that reference, so float32 and float64 answers are judged on t
 from __future__ import annotations
 
 import hashlib
-import sys
 from pathlib import Path
 
 import jax
@@ -20,8 +19,7 @@ import pytest
 
 from kmfdq.algebra.regression import DQRegResult, dqreg, initial_guess
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-import bench_regression as ref  # noqa: E402
+from reference import slsqp as ref
 
 DTYPE = jnp.zeros(()).dtype
 X64 = DTYPE == jnp.float64

@@ -7,7 +7,6 @@ Dtype-aware, as test_regression.py: run as is (float32) and with ``JAX_ENABLE_X6
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import jax
@@ -17,8 +16,7 @@ import pytest
 
 from kmfdq.algebra.regression import dqreg
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-import bench_regression as ref  # noqa: E402
+from reference import slsqp as ref
 
 DTYPE = jnp.zeros(()).dtype
 X64 = DTYPE == jnp.float64

@@ -1,6 +1,7 @@
 """Stored programs (``kmfdq._runtime.stored``): a program exported once is served from its file by every later
 wrapper, with the same results, pytrees, PRNG keys and donation as the jitted function."""
 
+from pathlib import Path
 from typing import NamedTuple
 
 import jax
@@ -183,9 +184,26 @@ def test_a_cli_can_prefetch_before_the_simulator_is_imported():
     import sys
     from pathlib import Path
 
-    code = ("import sys; from kmfdq import config, warm; warm.prefetch(config.SweepConfig()); "
+    code = ("import sys; from kmfdq import config; from kmfdq.harness import prefetch; from kmfdq.controllers import registry; prefetch.start(config.SweepConfig(), registry.get(\"kmfdq\")); "
             "assert 'mujoco' not in sys.modules, sorted(m for m in sys.modules if 'mujoco' in m)")
     root = Path(__file__).resolve().parents[1]
     p = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=300,
                        env={**os.environ, "PYTHONPATH": str(root)})
     assert p.returncode == 0, p.stderr[-2000:]
+
+
+def test_the_source_key_covers_every_subpackage(tmp_path):
+    """An edit anywhere in the package, a subpackage's module included, changes what names a stored program."""
+    import shutil
+
+    root = Path(stored.__file__).resolve().parents[1]
+    copy = tmp_path / "kmfdq"
+    shutil.copytree(root, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    before = stored.source_hash(copy)
+    assert stored.source_hash(copy) == before and stored.source_hash(root) == before
+    deep = copy / "sim" / "primitives.py"
+    deep.write_text(deep.read_text() + "\n# an edit\n")
+    edited = stored.source_hash(copy)
+    assert edited != before
+    (copy / "harness" / "new_module.py").write_text("X = 1\n")
+    assert stored.source_hash(copy) not in (before, edited)

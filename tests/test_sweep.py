@@ -18,8 +18,7 @@ from kmfdq.controllers.kmf_dq import Controller, Decision, kmfdq
 ROOT = Path(__file__).resolve().parents[1]
 import sys
 
-sys.path.insert(0, str(ROOT / "experiments"))
-import robustness  # noqa: E402  (the CLIs under test)
+from support import robustness  # the CLI under test
 from support import SMALL, TRAJECTORY  # noqa: E402
 
 # One controller/arm/chunk setting for every test here (support.SMALL), so they share compiled code:
@@ -129,12 +128,13 @@ def test_a_study_of_any_size_calls_programs_of_one_shape():
     """The device holds the trials in blocks of one lane batch: studies of 8 and of 20 trials call each
     program with the same shapes (a grid's cells together compile nothing a cell alone did not)."""
     from kmfdq.controllers import registry
+    from kmfdq.harness import family
     from kmfdq.harness import rollout
 
     rollout.make_rollout.cache_clear()  # the programs' own count of the shapes they were called with
     cfgs = [config.from_dict(config.SweepConfig, {**TINY, "trials": {**TINY["trials"], "n": n}}) for n in (8, 20)]
     a, b = (sweep.run(c) for c in cfgs)
-    ro = sweep.programs(cfgs[0], registry.family("kmfdq", cfgs[0]))
+    ro = sweep.programs(cfgs[0], family.family(registry.get("kmfdq"), cfgs[0]), registry.get("kmfdq"))
     for name in ("start", "take", "put", "summary"):
         assert getattr(ro, name)._cache_size() == 1, name
     for key in TRAJECTORY:  # and trial i is the same trial in both
@@ -214,7 +214,8 @@ def test_python_entry_point_writes_a_run_directory(tmp_path, small_run):
 def test_a_study_in_a_fresh_process_takes_its_programs_from_the_background_prefetch(small_run):
     """What a new process does (``kmfdq.harness.prefetch``): the CLI starts loading the study's stored programs, as the
     index names them, before the study needs them; the study takes them and its results are unchanged."""
-    from kmfdq.harness import rollout, prefetch
+    from kmfdq.controllers import registry
+    from kmfdq.harness import prefetch, rollout
     from kmfdq._runtime import stored
 
     cfg_path, out, m = small_run
@@ -226,23 +227,22 @@ def test_a_study_in_a_fresh_process_takes_its_programs_from_the_background_prefe
     rollout.make_rollout.cache_clear()
     stored._LOADED.clear()
     before = set(stored._AHEAD)
-    assert {"run_chunk", "take", "put", "start", "summary"} <= prefetch.prefetch(cfg)
+    assert {"run_chunk", "take", "put", "start", "summary"} <= prefetch.start(cfg, registry.get("kmfdq"))
     ahead = {p.name.split("-")[0]: p for p in set(stored._AHEAD) - before}
     assert {"run_chunk", "take", "put", "start", "summary"} <= set(ahead)
-    prefetch.prefetch(cfg)  # again: nothing loads twice
+    prefetch.start(cfg, registry.get("kmfdq"))  # again: nothing loads twice
     assert {p.name.split("-")[0]: p for p in set(stored._AHEAD) - before} == ahead
     r = sweep.run(cfg)
     assert not set(ahead.values()) & set(stored._AHEAD)  # all taken by the study
     with np.load(out / "arrays.npz") as a:
         for k in ("done_step", "final_dist", "dist_trace", "tau_trace"):
             np.testing.assert_array_equal(r[k], a[k])
-    prefetch.prefetch(cfg)  # loaded in this process: not prefetched again
+    prefetch.start(cfg, registry.get("kmfdq"))  # loaded in this process: not prefetched again
     assert not set(ahead.values()) & set(stored._AHEAD)
 
 
 SHARDED = """
-import json, sys
-sys.path.insert(0, {root!r})
+import json
 import jax
 from kmfdq import config
 from kmfdq.harness import sweep
@@ -262,7 +262,7 @@ def test_sharded_over_two_devices_gives_the_same_results(hundred):
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
            "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir}
     cfg = {**SMALL, "trials": {**SMALL["trials"], "n": 16}}
-    code = SHARDED.format(root=str(ROOT), cfg=json.dumps(cfg), keys=TRAJECTORY)
+    code = SHARDED.format(cfg=json.dumps(cfg), keys=TRAJECTORY)
     # As many devices as this 2-core machine has pool threads: the batched-LAPACK deadlock of
     # kmfdq/host_devices.py is possible (never seen in this short run); a hang fails here, not CI's clock.
     p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=900)
@@ -275,7 +275,7 @@ def test_sharded_over_two_devices_gives_the_same_results(hundred):
     explore = cfg["controller"]["initial_explore"]
     np.testing.assert_array_equal(two["tau_trace"][:, :explore], one["tau_trace"][:, :explore])
     # XLA compiles the 2-partition program apart from the 1-device one, so the two differ at float32
-    # round-off (README, Reproducibility), which DQreg's stopping test and the closed loop grow: the
+    # round-off (docs/reproducibility.md), which DQreg's stopping test and the closed loop grow: the
     # first regressed torques agree to 1e-4 of the 10 N·m limit but where the stopping test flips (on
     # this CI's CPU trial 13's differs by 0.38 N·m, before the prefetch as after it), and each trial's
     # outcome to a couple of primitives. (A trial stepped on another's lane, or a lane mapped wrong,

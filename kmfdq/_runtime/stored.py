@@ -59,17 +59,22 @@ def source_key() -> str:
     """A hash of kmfdq's source files, the versions of the libraries they run on and JAX's numeric settings."""
     global _SOURCE
     if _SOURCE is None:
-        from kmfdq.output import provenance
+        from kmfdq._runtime.versions import versions
 
-        h = hashlib.sha256()
-        root = Path(__file__).resolve().parents[1]  # the kmfdq package, every subpackage included
-        for path in sorted(root.rglob("*.py")):
-            h.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes())
-        h.update(repr(sorted(provenance.versions().items())).encode())
+        h = hashlib.sha256(source_hash(Path(__file__).resolve().parents[1]).encode())
+        h.update(repr(sorted(versions().items())).encode())
         _SOURCE = h.hexdigest()
     h = hashlib.sha256(_SOURCE.encode())
     h.update(repr((bool(jax.config.jax_enable_x64), os.environ.get("XLA_FLAGS", ""), jax.default_backend(),
                    jax.device_count())).encode())
+    return h.hexdigest()
+
+
+def source_hash(root: Path) -> str:
+    """A hash of every Python file under the package folder ``root``, subpackages included, with its path."""
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
     return h.hexdigest()
 
 
@@ -197,7 +202,7 @@ def _specs(leaves) -> list[tuple]:
     """Per flat input (raw key data for keys): shape, dtype and its mesh sharding as it was (devices, mesh
     shape, axes, partition spec), not its ``_place``: the persistent cache keys a compile by the exact
     shardings, and a prefetch that lowered for an equivalent one (a single device for a 1-device mesh)
-    would compile the chunk program afresh (README, Performance)."""
+    would compile the chunk program afresh (docs/performance.md)."""
     out = []
     for r in map(_raw, leaves):
         mesh = getattr(r.sharding, "mesh", None)

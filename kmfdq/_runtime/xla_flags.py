@@ -8,7 +8,7 @@ XLA_FLAGS it ran with.
 
 ``cpu_codegen``: XLA's newer CPU fusion emitters turned off. With them,
 MJX's steps of the 6- and 7-joint arms run orders of magnitude slower, the paper arm's barely
-(``experiments/bench_codegen.py`` measures it; figures in the README). Setting the flag yourself
+(``benchmarks/bench_codegen.py`` measures it; figures in docs/performance.md). Setting the flag yourself
 (``--xla_cpu_use_fusion_emitters=true`` in XLA_FLAGS) wins.
 
 ``--host-devices N``: split a CPU host into N XLA devices; by default one fewer than the cores (at
@@ -23,7 +23,7 @@ thread is always free. Asking for more (``--host-devices 2`` on 2 cores) still w
 XLA fixes the CPU device count when JAX starts, so ``apply`` runs before ``import jax`` (this
 module imports nothing of JAX). The trial axis of a sweep is split over every device, so N devices
 use N cores; each device steps the same lane batches, so results depend on N only through float32
-round-off (the README's reproducibility note). On a GPU host the GPUs are the devices and this changes nothing. A device count already set
+round-off (docs/reproducibility.md). On a GPU host the GPUs are the devices and this changes nothing. A device count already set
 in XLA_FLAGS (``--xla_force_host_platform_device_count``) wins.
 """
 

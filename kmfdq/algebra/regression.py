@@ -18,7 +18,7 @@ so to second order the squared error is the plain Euclidean norm in the 6 tangen
 t/2 itself rather than the dual half u/2 of :func:`kmfdq.algebra.dq.log`: lc's translation Σ wᵢtᵢ (eq. 13) and
 dist's translation term |Δt|²/4 are *exactly* linear/quadratic in w, whereas u differs from t by
 O(θ·|t|) screw terms, so the (ω/2, t/2) model is exact in translation and only approximates the
-rotation product (``experiments/bench_regression.py`` measures both: the (ω/2, t/2) guess starts
+rotation product (``benchmarks/bench_regression.py`` measures both: the (ω/2, t/2) guess starts
 closer in most problems, its median initial residual about half the other's). The least-squares problem
 Ψw ≈ y gets a tiny ridge term (1e-7·tr ΨᵀΨ/k), so repeated or identity observations (rank-deficient
 Ψ) still give a finite guess.

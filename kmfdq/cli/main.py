@@ -85,8 +85,10 @@ def _config(ap: argparse.ArgumentParser, args) -> str:
 def _mapping(args):
     """The config file with ``--set`` overrides, and the --set axes (each validated before any JAX work)."""
     from kmfdq.config import overrides, read
+    from kmfdq.errors import check
 
     data = read(args.config)
+    check(isinstance(data, dict), "config", "a mapping at the top level")
     values, axes = overrides.parse_sets(args.set)
     return overrides.with_overrides(data, values), values, axes
 
@@ -95,13 +97,13 @@ def cmd_run(args) -> dict:
     from kmfdq._runtime import compile_cache
     from kmfdq.config import ConfigError, SweepConfig, from_dict
     from kmfdq.controllers import registry
-    from kmfdq.errors import check
+    from kmfdq.errors import UsageError, check
     from kmfdq.harness import prefetch, processes
     from kmfdq.output import rundir
 
     group = (args.coordinator, args.num_processes, args.process_id)
-    check(all(v is None for v in group) or None not in group, "--coordinator",
-          "--coordinator, --num-processes and --process-id together")
+    if any(v is not None for v in group) and None in group:
+        raise UsageError("--coordinator, --num-processes and --process-id go together")
     data, _, axes = _mapping(args)
     spec = registry.get(args.controller)
     if "grid" in data or axes:  # every cell validated before any JAX work (grids.grid)
@@ -201,6 +203,8 @@ def _one_line_warnings() -> None:
     from kmfdq.config.loader import KeyRenamed
 
     previous = warnings.showwarning
+    if getattr(previous, "one_line", False):
+        return
 
     def show(message, category, filename, lineno, file=None, line=None):
         if issubclass(category, KeyRenamed):
@@ -208,6 +212,7 @@ def _one_line_warnings() -> None:
         else:
             previous(message, category, filename, lineno, file, line)
 
+    show.one_line = True
     warnings.showwarning = show
 
 

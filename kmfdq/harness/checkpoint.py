@@ -12,13 +12,15 @@ from __future__ import annotations
 
 import io
 import json
+import warnings
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from kmfdq.config import to_dict
+from kmfdq.config import migrate, to_dict
+from kmfdq.config.loader import KeyRenamed
 from kmfdq.errors import ConfigError, RunDirError
 from kmfdq.output.rundir import CHECKPOINT as NAME, write_atomic
 
@@ -94,7 +96,11 @@ def _flat(d, prefix=""):
 
 def check_matches(meta: dict, expected: dict) -> None:
     """Refuses (ConfigError naming what differs) a checkpoint from another config, controller or device count."""
-    saved, now = _flat(meta["run"]), _flat(expected)
+    run = meta["run"]
+    with warnings.catch_warnings():  # a checkpoint written under renamed keys resumes (the keys moved)
+        warnings.simplefilter("ignore", KeyRenamed)
+        run = {**run, "config": migrate(run.get("config", {}))}
+    saved, now = _flat(run), _flat(expected)
     differ = sorted(k for k in saved.keys() | now.keys() if saved.get(k) != now.get(k))
     if differ:
         shown = ", ".join(f"{k} (checkpoint {saved.get(k)!r}, now {now.get(k)!r})" for k in differ[:6])

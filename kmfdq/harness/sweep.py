@@ -145,7 +145,7 @@ def _run(cells: list[SweepConfig], controller: Registered | Controller, progress
     finished = lambda: unblock([rollout.finished(c.stats, s.budget) for s, c in zip(setups, carries)])
     # Summed on the host: a jax sum over the devices' counts is an all-reduce, and with as many CPU devices
     # as XLA's pool threads several in flight can take every thread while waiting for the other device
-    # (XLA aborts the process after 40 s: the SIGABRT of issue 15).
+    # (XLA aborts the process after 40 s with a SIGABRT; docs/performance.md).
     lane_steps = lambda: lane_steps0 + width * int(sum(np.asarray(r).sum() for r in ran))
     for t in range(t0, h, chunk):
         fin = finished() | ~real

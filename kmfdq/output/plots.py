@@ -14,7 +14,7 @@ from kmfdq.algebra import dq  # noqa: E402
 
 
 def _save(fig, path: Path) -> None:
-    # constrained layout does tight_layout's job in about half its time (README, Performance): a grid
+    # constrained layout does tight_layout's job in about half its time (docs/performance.md): a grid
     # draws one figure per cell
     fig.set_layout_engine("constrained")
     fig.savefig(path, dpi=110)

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import importlib.metadata
 import os
 import platform
 import subprocess
@@ -23,26 +22,16 @@ from pathlib import Path
 import jax
 import jax.monitoring
 
+from kmfdq._runtime.versions import PACKAGES, versions  # noqa: F401  (part of this module's surface)
+
 __all__ = ["collect", "timing", "versions", "git_commit", "config_hash", "process_age_s"]
 
-PACKAGES = ("kmfdq", "jax", "jaxlib", "mujoco", "mujoco-mjx", "optax", "numpy")
 _COMPILE_EVENTS = {
     "/jax/core/compile/jaxpr_trace_duration": "trace_s",
     "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
     "/jax/core/compile/backend_compile_duration": "xla_s",  # an XLA compile or a persistent-cache load
     "/kmfdq/stored/prefetch_wait_duration": "xla_s",  # waiting for a program loading in the background
 }
-
-
-def versions() -> dict[str, str | None]:
-    """Installed versions of kmfdq and the libraries its results depend on (None: not installed)."""
-    out = {}
-    for name in PACKAGES:
-        try:
-            out[name] = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            out[name] = None
-    return out
 
 
 def git_commit(path: Path = Path(__file__).resolve().parent) -> dict | None:

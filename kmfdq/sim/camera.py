@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 
 from kmfdq.algebra import dq, quat
-from kmfdq.config import ObservationConfig
+from kmfdq.sim.settings import ObservationConfig
 
 Array = jnp.ndarray
 

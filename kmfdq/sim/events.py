@@ -12,7 +12,7 @@ import jax.numpy as jnp
 
 from kmfdq.algebra import quat
 from kmfdq.sim.mjx_arm import Change
-from kmfdq.config import Event
+from kmfdq.sim.settings import Event
 
 Array = jnp.ndarray
 

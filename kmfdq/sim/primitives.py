@@ -14,16 +14,19 @@ that its creep, slowed by the brake to a few milliradians, shows the hold's erro
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from kmfdq.sim.engine import mjx
 
-from kmfdq.config import Primitive  # the one type of a primitive's timing: the config section ``primitive:``
-from kmfdq.controllers.kmf_dq import Actuation  # what a controller adds to the wave: the contract's type
+from kmfdq.sim.settings import Primitive  # the one type of a primitive's timing: the config section ``primitive:``
 
-__all__ = ["Primitive", "Actuation", "square_wave", "n_steps", "schedule", "execute", "rest"]
+if TYPE_CHECKING:  # what a controller adds to the wave: the controller contract's type (a layer above)
+    from kmfdq.controllers.contract import Actuation
+
+__all__ = ["Primitive", "square_wave", "n_steps", "schedule", "execute", "rest"]
 
 
 def square_wave(tau, t, duration):
@@ -76,7 +79,7 @@ def _like(tree, ref):
 
 
 def execute(model: mjx.Model, data: mjx.Data, tau, prim: Primitive, dt: float,
-            act: Actuation | None = None, brake_damping=None) -> mjx.Data:
+            act: "Actuation | None" = None, brake_damping=None) -> mjx.Data:
     """Runs primitive tau (n_joints,) (eq. 18, clipped to the torque limit) from rest, then the brake; one lax.scan.
 
     dt must be the model's time step as a Python float (``Arm.timestep``); prim and dt are

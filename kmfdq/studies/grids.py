@@ -40,7 +40,8 @@ __all__ = ["Cell", "is_grid", "cells", "grid"]
 
 MODES = ("product", "zip")
 NO_RESUME = "grid: --resume continues one study, not a grid (resume a cell's run directory)"
-_GRID_KEYS = {"mode", "max_cells", "axes"}
+GRID_KEYS = ("mode", "max_cells", "axes")
+"""The keys of a config's ``grid:`` section."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,8 +69,8 @@ def cells(data: dict, sets: list[str] | None = None) -> list[Cell]:
     check(isinstance(data, dict), "config", "a mapping at the top level")
     spec = data.get("grid") or {}
     check(isinstance(spec, dict), "grid", "a mapping {mode, max_cells, axes}")
-    unknown = set(spec) - _GRID_KEYS
-    check(not unknown, f"grid.{sorted(unknown)[0] if unknown else ''}", f"one of {sorted(_GRID_KEYS)}")
+    unknown = set(spec) - set(GRID_KEYS)
+    check(not unknown, f"grid.{sorted(unknown)[0] if unknown else ''}", f"one of {sorted(GRID_KEYS)}")
     mode = spec.get("mode", "product")
     check(mode in MODES, "grid.mode", f"one of {list(MODES)}, got {mode!r}")
     max_cells = spec.get("max_cells", 100)

@@ -1,6 +1,6 @@
 """Simulator benchmark: MJX env-steps/s vs native mujoco.rollout, residual speed after the brake, time-step study.
 
-  python experiments/bench_sim.py [--quick] [--out results.json] [--host-devices 2] [--preset ur5e]
+  python benchmarks/bench_sim.py [--quick] [--out results.json] [--host-devices 2] [--preset ur5e]
 
 Throughput: B arms each run one primitive's worth of steps (eq. 18 wave, then zero torque) from
 random starts (|tau_j| up to each joint's limit); MJX is a jitted, vmapped lax.scan of mjx.step (timed after compilation, best of

@@ -1,7 +1,7 @@
 """The robustness study's cost against its physics floor (issue: performance at scale).
 
-    python experiments/bench_sweep.py --config configs/robustness.yaml --out runs/bench_sweep.json
-    python experiments/bench_sweep.py --host-devices 1 ...   # one XLA CPU device (default: cores − 1, at least one)
+    python benchmarks/bench_sweep.py --config configs/robustness.yaml --out runs/bench_sweep.json
+    python benchmarks/bench_sweep.py --host-devices 1 ...   # one XLA CPU device (default: cores − 1, at least one)
 
 Measures, in one process unless noted:
 * compile time of the batched rollout, cold (fresh persistent cache, in a subprocess) and warm (a
@@ -57,17 +57,18 @@ from kmfdq.sim import mjx_arm
 from kmfdq._runtime import compile_cache
 from kmfdq import config
 from kmfdq.controllers import registry
-from kmfdq.harness import rollout, sweep, trials
+from kmfdq.harness import family, rollout, sweep, trials
 import jax, jax.numpy as jnp
 compile_cache.enable({cache!r})
 cfg = config.load({cfg!r})
 t0 = time.perf_counter()
-fam = registry.family("kmfdq", cfg)
-ro = sweep.programs(cfg, fam)
+spec = registry.get("kmfdq")
+fam = family.family(spec, cfg)
+ro = sweep.programs(cfg, fam, spec)
 ndev = len(jax.devices())
 trials = rollout.shard(trials.sample(cfg, jnp.arange(ndev * math.ceil(cfg.trials.n / ndev))), ro.mesh)
-arms = rollout.setup_of(trials, cfg.trials.budget, cfg.controller.sigma, rollout.Physics.of(cfg.arm, cfg.primitive, 1),
-                        [list(registry.knobs(fam, cfg).values())])
+arms = rollout.setup_of(trials, cfg.trials.budget, cfg.task.sigma, rollout.Physics.of(cfg.arm, cfg.primitive, 1),
+                        [list(family.knobs(fam, cfg).values())])
 targets = ro.fk(arms, trials.q_target)
 carry = ro.start(arms, trials.q_start, trials.key)
 t1 = time.perf_counter()
@@ -108,7 +109,7 @@ def timed_run(cfg, first: int = 0, controller=None, quiet: bool = False) -> tupl
 def physics_only(cfg) -> Controller:
     """The KMF-DQ controller's state and memory, but decide() sends a fixed torque and skips DQreg:
     the same rollout without the controller's own cost (the profile's physics share)."""
-    ctrl = registry.build("kmfdq", cfg)
+    ctrl = registry.get("kmfdq").build(cfg)
     no = jnp.zeros((), bool)
 
     def decide(state, pose, target):

@@ -1,6 +1,6 @@
 """The comparison's cost against one KMF-DQ study, both whole processes with a warm compile cache.
 
-    python experiments/bench_compare.py --out runs/bench_compare.json
+    python benchmarks/bench_compare.py --out runs/bench_compare.json
 
 Runs ``experiments/robustness.py`` (KMF-DQ on ``--study``) and ``experiments/compare.py`` (every
 controller on ``--compare``) once each to warm the persistent cache, then ``--reps`` more times each,

@@ -1,8 +1,8 @@
 """Start-up cost of a study as a whole process, cold and warm (issue: studies, warm start).
 
-    python experiments/bench_start.py --out runs/bench_start.json
-    python experiments/bench_start.py --baseline-tree /tmp/old --out ...   # the same against another checkout
-    python experiments/bench_start.py --pycache ...   # with Python's bytecode cache (off on a host with PYTHONDONTWRITEBYTECODE)
+    python benchmarks/bench_start.py --out runs/bench_start.json
+    python benchmarks/bench_start.py --baseline-tree /tmp/old --out ...   # the same against another checkout
+    python benchmarks/bench_start.py --pycache ...   # with Python's bytecode cache (off on a host with PYTHONDONTWRITEBYTECODE)
 
 For each study (the 2-trial, 5-primitive one and the default 100-trial one) it runs
 ``experiments/robustness.py`` as a whole process: once on a fresh compilation cache (cold), then

@@ -1,7 +1,7 @@
 """What events cost per primitive: the adaptation config's study without events against the same study
 with each change scenario's events (the arm's model then made per trial at every primitive).
 
-    python experiments/bench_events.py [--config configs/adaptation.yaml] [--reps 3] [--out runs/bench_events.json]
+    python benchmarks/bench_events.py [--config configs/adaptation.yaml] [--reps 3] [--out runs/bench_events.json]
 
 One process; the first run of each case compiles, then ``--reps`` timed runs interleaved across the
 cases, best kept. Trials take different paths with and without a change, so the cost is per

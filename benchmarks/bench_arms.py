@@ -1,6 +1,6 @@
 """Per-primitive cost of a study on each arm preset, all in one process (so the ratios share one machine state).
 
-    python experiments/bench_arms.py [--trials 32] [--budget 40] [--reps 2] [--out runs/bench_arms.json]
+    python benchmarks/bench_arms.py [--trials 32] [--budget 40] [--reps 2] [--out runs/bench_arms.json]
 
 For every preset: the default controller on ``configs/arms/<preset>.yaml`` with ``--trials`` trials
 and a ``--budget`` primitive budget. The first run compiles (its wall time is reported as compile +

@@ -1,6 +1,6 @@
 """Stress: the main command run many times, counting aborts and hangs, with native backtraces.
 
-    python experiments/stress.py [--runs 100] [--devices 1,2] [--concurrent 2] [--timeout 300]
+    python scripts/stress.py [--runs 100] [--devices 1,2] [--concurrent 2] [--timeout 300]
                                  [--set trials.n=1000] [--out runs/stress.json]
 
 Each run is ``experiments/robustness.py --config CONFIG --host-devices D`` in a fresh process with

@@ -9,7 +9,7 @@ sqrt(2 − 2|w(r₁*r₂)| + |t₂ − t₁|²/4). Every timing is the best of `
 call, with ``block_until_ready`` on our outputs. Ratios are ours / pytransform3d (float64), so the
 float64 column is the like-for-like comparison.
 
-    python experiments/bench_dq.py --n 1000000 --out runs/bench_dq.json
+    python benchmarks/bench_dq.py --n 1000000 --out runs/bench_dq.json
 """
 
 from __future__ import annotations

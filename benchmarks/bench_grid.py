@@ -1,6 +1,6 @@
 """A grid over traced settings as one command against its cells as separate commands (issue: studies).
 
-    python experiments/bench_grid.py --config configs/grids/numeric.yaml --out runs/bench_grid.json
+    python benchmarks/bench_grid.py --config configs/grids/numeric.yaml --out runs/bench_grid.json
 
 Both sides run as whole processes on one persistent compilation cache, warmed first by one untimed
 run of the first cell, so the comparison is warm start against warm start, compile included:
@@ -9,7 +9,7 @@ run of the first cell, so the comparison is warm start against warm start, compi
 * the cells one by one: ``experiments/robustness.py --config CELL`` for each cell's own config.
 It reports both wall times and their ratio, the grid's rollouts and compiled chunk programs, and
 whether each cell's arrays equal its separate run's: bit for bit where packing gave its trials the same
-lane positions, up to float32 round-off elsewhere (README, Reproducibility).
+lane positions, up to float32 round-off elsewhere (docs/reproducibility.md).
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """One trial of a gravity study, primitive by primitive: the learned hold against MuJoCo's gravity torque.
 
-    python experiments/hold_trace.py --config configs/gravity_ur5e.yaml --primitives 80 --trial 0
+    python scripts/hold_trace.py --config configs/gravity_ur5e.yaml --primitives 80 --trial 0
 
-A diagnostic for the holding scheme (README, Gravity): it runs the study's first ``--trials`` trials
+A diagnostic for the holding scheme (docs/gravity.md): it runs the study's first ``--trials`` trials
 with chunks of one primitive and prints, for trial ``--trial``, each primitive's kind (a look: zero
 wave; an exploratory or a control move), the distance to the target before it, the controller's hold
 after it minus the torque that holds the arm still where it then is (MuJoCo's inverse dynamics: an
@@ -46,9 +46,9 @@ def main(argv: list[str] | None = None) -> None:
         ap.error("--set takes one value per key here")
     cfg = config.from_dict(config.SweepConfig, grids.with_overrides(config.read(args.config), overrides))
     compile_cache.enable()
-    ro = sweep.programs(cfg, registry.build("kmfdq", cfg))
+    ro = sweep.programs(cfg, registry.get("kmfdq").build(cfg))
     d = trials.sample(cfg, jnp.arange(args.trials))
-    setup = rollout.setup_of(d, cfg.trials.budget, cfg.controller.sigma,
+    setup = rollout.setup_of(d, cfg.trials.budget, cfg.task.sigma,
                              rollout.Physics.of(cfg.arm, cfg.primitive, args.trials))
     targets = ro.fk(setup, d.q_target)
     carry = ro.start(setup, d.q_start, d.key)

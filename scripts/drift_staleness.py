@@ -1,7 +1,7 @@
-"""How fast the look phases' drift matrix goes stale as the arm moves (README, Gravity).
+"""How fast the look phases' drift matrix goes stale as the arm moves (docs/gravity.md).
 
-    python experiments/drift_staleness.py --config configs/gravity_ur5e.yaml --poses 12
-    python experiments/drift_staleness.py --config configs/arms/panda.yaml --set primitive.brake_damping=500
+    python scripts/drift_staleness.py --config configs/gravity_ur5e.yaml --poses 12
+    python scripts/drift_staleness.py --config configs/arms/panda.yaml --set primitive.brake_damping=500
 
 A diagnostic in C MuJoCo, the poses read as the controller reads them (no compiled program, no
 controller): at random joint angles of the config's arm, under gravity with the brake on, it measures

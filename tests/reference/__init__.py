@@ -1,0 +1,1 @@
+"""Reference code the tests share with the benchmarks: written independently of kmfdq."""
