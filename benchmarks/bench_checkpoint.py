@@ -2,10 +2,12 @@
 (``run.checkpoint_s`` beyond the run), with one at every chunk (``0``, the worst case) and at the
 default interval.
 
-    python benchmarks/bench_checkpoint.py [--config configs/robustness.yaml] [--reps 3] [--out runs/bench_checkpoint.json]
+    python benchmarks/bench_checkpoint.py [--config configs/robustness.yaml] [--reps 3]
+        [--out runs/bench_checkpoint.json]
 
 One process; the first run of each case warms the compile cache, then ``--reps`` timed runs
-interleaved across the cases, best kept. The ratio is each case's time over the no-checkpoint run's (all write the same run directory).
+interleaved across the cases, best kept. The ratio is each case's time over the no-checkpoint run's (all write the
+same run directory).
 """
 
 from __future__ import annotations

@@ -4,7 +4,8 @@
         [--rounds 2] [--out runs/bench_codegen.json]
 
 XLA reads its flags once, when JAX starts, so each variant runs in its own child process with its
-XLA_FLAGS (``VARIANTS`` below; ``kmfdq`` is what ``import kmfdq`` sets, ``kmfdq/host_devices.py``).
+XLA_FLAGS (``VARIANTS`` below; ``kmfdq`` is what the kmfdq command and ``kmfdq.run`` set,
+``kmfdq/_runtime/xla_flags.py``).
 A child times ``primitives.execute`` (one primitive, wave and brake, one arm, jitted): its compile,
 then the best of 3 calls. The rounds alternate the variants so that load from other processes hits
 them alike; the best per variant is kept, and each ratio is the variant's over ``kmfdq``'s.
@@ -24,7 +25,7 @@ from kmfdq.cli import common as cli
 ROOT = Path(__file__).resolve().parents[1]
 OFF = "--xla_cpu_use_fusion_emitters=false"
 VARIANTS = {
-    "kmfdq": OFF,  # the default (kmfdq/host_devices.py)
+    "kmfdq": OFF,  # the default (kmfdq/_runtime/xla_flags.py)
     "emitters": "--xla_cpu_use_fusion_emitters=true",  # XLA's own default
     "cheap-llvm": f"{OFF} --xla_llvm_disable_expensive_passes=true",
     "O1": f"{OFF} --xla_backend_optimization_level=1",
@@ -78,13 +79,15 @@ def main() -> None:
                 b["compile_s"] = min(b["compile_s"], res["compile_s"])
             print(f"round {r + 1}, {v}: done", flush=True)
     rows = {}
-    print(f"{'preset':8s} {'variant':10s} {'primitive':>10s} {'compile':>8s} {'× kmfdq':>8s} {'compile ×':>9s}  same qpos")
+    print(f"{'preset':8s} {'variant':10s} {'primitive':>10s} {'compile':>8s} {'× kmfdq':>8s} {'compile ×':>9s}  "
+          "same qpos")
     for preset in args.presets.split(","):
         base = best["kmfdq"][preset]
         rows[preset] = {}
         for v in names:
             b = best[v][preset]
-            row = {**b, "ratio": b["primitive_ms"] / base["primitive_ms"], "compile_ratio": b["compile_s"] / base["compile_s"],
+            row = {**b, "ratio": b["primitive_ms"] / base["primitive_ms"],
+                   "compile_ratio": b["compile_s"] / base["compile_s"],
                    "same_qpos_as_kmfdq": b["qpos"] == base["qpos"]}
             rows[preset][v] = row
             print(f"{preset:8s} {v:10s} {b['primitive_ms']:8.1f} ms {b['compile_s']:6.1f} s {row['ratio']:7.2f}× "

@@ -78,7 +78,8 @@ def main(argv=None) -> dict:
     }
 
     results = {"n": n, "reps": args.reps, "pt_reps": args.pt_reps, "jax": jax.__version__,
-               "backend": jax.default_backend(), "cpus": os.cpu_count(), "machine": platform.processor() or platform.machine(),
+               "backend": jax.default_backend(), "cpus": os.cpu_count(),
+               "machine": platform.processor() or platform.machine(),
                "loadavg_start": os.getloadavg(), "ops": {}}
     for name, (fn, pick, pt_fn) in ops.items():
         row = {}
@@ -105,14 +106,20 @@ def main(argv=None) -> dict:
 
     results["loadavg_end"] = os.getloadavg()
     print(f"n = {n:,} DQs, best of {args.reps} (ours) / {args.pt_reps} (pytransform3d), jax {jax.__version__} "
-          f"on {results['backend']} ({results['cpus']} CPUs, load avg {results['loadavg_start'][0]:.1f} -> {results['loadavg_end'][0]:.1f})")
-    print(f"{'op':8s} {'ours f32 M/s':>13s} {'ours f64 M/s':>13s} {'pt3d f64 M/s':>13s} {'f32/pt3d':>9s} {'f64/pt3d':>9s} {'max|Δ| f64':>11s}")
+          f"on {results['backend']} ({results['cpus']} CPUs, "
+          f"load avg {results['loadavg_start'][0]:.1f} -> {results['loadavg_end'][0]:.1f})")
+    print(f"{'op':8s} {'ours f32 M/s':>13s} {'ours f64 M/s':>13s} {'pt3d f64 M/s':>13s} "
+          f"{'f32/pt3d':>9s} {'f64/pt3d':>9s} {'max|Δ| f64':>11s}")
     for name, r in results["ops"].items():
-        print(f"{name:8s} {r['ours_float32_Mops']:13.2f} {r['ours_float64_Mops']:13.2f} {r['pytransform3d_float64_Mops']:13.2f} "
+        print(f"{name:8s} {r['ours_float32_Mops']:13.2f} {r['ours_float64_Mops']:13.2f} "
+              f"{r['pytransform3d_float64_Mops']:13.2f} "
               f"{r['ratio_float32']:8.1f}x {r['ratio_float64']:8.1f}x {r['max_abs_diff_float64']:11.1e}")
     cli.write_json(args.out, results)
     return results
 
 
 if __name__ == "__main__":
+    from kmfdq._runtime import xla_flags
+
+    xla_flags.apply_if_unstarted()  # the flags a study sets, before JAX starts
     cli.run(main)

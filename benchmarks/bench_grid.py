@@ -69,7 +69,8 @@ def main(argv: list[str] | None = None) -> dict:
             b = np.load(tmp / f"c{i}" / "arrays.npz")
             equal.append(all(np.array_equal(a[k], b[k], equal_nan=True) for k in a.files if k not in SKIP))
         grid_time = next(iter(rows.values()))["metrics"]["provenance"]["time"]
-        each = [json.loads((tmp / f"c{i}" / "metrics.json").read_text())["provenance"]["time"] for i in range(len(cells))]
+        each = [json.loads((tmp / f"c{i}" / "metrics.json").read_text())["provenance"]["time"]
+                for i in range(len(cells))]
     out = dict(
         config=args.config, cells=len(cells), trials_per_cell=[c.config.trials.n for c in cells],
         warm_up_s=warm_s, grid_s=grid_s, separate_s=sum(cell_s), separate_each_s=cell_s,

@@ -3,9 +3,9 @@
   python benchmarks/bench_sim.py [--quick] [--out results.json] [--host-devices 2] [--preset ur5e]
 
 Throughput: B arms each run one primitive's worth of steps (eq. 18 wave, then zero torque) from
-random starts (|tau_j| up to each joint's limit); MJX is a jitted, vmapped lax.scan of mjx.step (timed after compilation, best of
---repeats, interleaved with the native runs), native is mujoco.rollout with 2 threads on the same
-time step, controls and step count.  ``mjx+flags`` also disables constraint/sensor/warm-start work
+random starts (|tau_j| up to each joint's limit); MJX is a jitted, vmapped lax.scan of mjx.step (timed after
+compilation, best of --repeats, interleaved with the native runs), native is mujoco.rollout with 2 threads on the
+same time step, controls and step count.  ``mjx+flags`` also disables constraint/sensor/warm-start work
 (irrelevant here: the arm has no constraints, so mjx.forward skips the solver either way).
 ``execute`` is kmfdq.sim.primitives.execute (wave + damping brake) vmapped.  Env-steps per CPU-second
 (process CPU time, all threads) are printed too: steadier than wall time on a shared machine, and
@@ -297,7 +297,8 @@ def main():
     k_tp, k_settle = jax.random.split(key)
     print(
         f"jax {jax.__version__} ({jax.default_backend()}, {jnp.zeros(()).dtype}), mujoco {mujoco.__version__}, "
-        f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}; arm {args.preset} ({params.n} joints), dt = {params.timestep} s, "
+        f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}; arm {args.preset} ({params.n} joints), "
+        f"dt = {params.timestep} s, "
         f"{sum(P.n_steps(prim, params.timestep))} steps per primitive",
         flush=True,
     )

@@ -2,7 +2,8 @@
 
     python benchmarks/bench_start.py --out runs/bench_start.json
     python benchmarks/bench_start.py --baseline-tree /tmp/old --out ...   # the same against another checkout
-    python benchmarks/bench_start.py --pycache ...   # with Python's bytecode cache (off on a host with PYTHONDONTWRITEBYTECODE)
+    python benchmarks/bench_start.py --pycache ...   # with Python's bytecode cache (off on a host with
+                                                     # PYTHONDONTWRITEBYTECODE)
 
 For each study (the 2-trial, 5-primitive one and the default 100-trial one) it runs
 ``experiments/robustness.py`` as a whole process: once on a fresh compilation cache (cold), then
@@ -39,7 +40,8 @@ def once(tree: Path, cfg: Path, out: Path, cache: Path, pycache: Path | None = N
         env.pop("PYTHONDONTWRITEBYTECODE", None)
         env["PYTHONPYCACHEPREFIX"] = str(pycache)
     t = time.perf_counter()
-    subprocess.run([sys.executable, str(tree / "experiments" / "robustness.py"), "--config", str(cfg), "--out", str(out)],
+    subprocess.run([sys.executable, str(tree / "experiments" / "robustness.py"), "--config", str(cfg),
+                    "--out", str(out)],
                    check=True, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tree)
     wall = time.perf_counter() - t
     m = json.loads((out / "metrics.json").read_text())

@@ -149,10 +149,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default=str(ROOT / "configs" / "robustness.yaml"))
     ap.add_argument("--out", default=None, help="JSON file for the results")
-    ap.add_argument("--loop-trials", type=int, default=100, help="trials run one by one (all of them: measured, not extrapolated)")
+    ap.add_argument("--loop-trials", type=int, default=100,
+                    help="trials run one by one (all of them: measured, not extrapolated)")
     ap.add_argument("--big", type=int, default=1000, help="trials of the scaled-up study (0: skip)")
     ap.add_argument("--reps", type=int, default=2, help="timed runs of the study and of each looped trial (best kept)")
-    ap.add_argument("--host-devices", type=int, default=None, help="XLA CPU devices (default: one fewer than the cores, at least one)")
+    ap.add_argument("--host-devices", type=int, default=None,
+                    help="XLA CPU devices (default: one fewer than the cores, at least one)")
     ap.add_argument("--skip-compile", action="store_true", help="skip the cold/warm compile subprocesses")
     args = ap.parse_args()
     args.out = cli.out_file(args.out)  # a bad --out stops before any work
@@ -194,7 +196,8 @@ def main() -> None:
     res["ratio_run_over_floor_useful"] = run_s / (useful / rate)
     res["ratio_run_over_floor_executed"] = run_s / (executed / rate)
 
-    one = dataclasses.replace(cfg, trials=dataclasses.replace(cfg.trials, n=1), run=dataclasses.replace(cfg.run, lanes=1))
+    one = dataclasses.replace(cfg, trials=dataclasses.replace(cfg.trials, n=1),
+                              run=dataclasses.replace(cfg.run, lanes=1))
     timed_run(one)  # compile the batch-of-1 program
     loop = [min(timed_run(one, first=i, quiet=True)[0] for _ in range(args.reps)) for i in range(args.loop_trials)]
     print(f"  {args.loop_trials} trials one by one: {sum(loop):.1f} s", file=sys.stderr, flush=True)
@@ -208,7 +211,8 @@ def main() -> None:
         big_s, rb = timed_run(big)
         res["big"] = dict(trials=args.big, first_call_s=big_first, run_s=big_s,
                           per_trial_ms=1000 * big_s / args.big, per_trial_ms_at_n=1000 * run_s / cfg.trials.n,
-                          max_rss_gib=max_rss_gib(), success_rate=results.metrics(big.trials.budget, rb)["success_rate"])
+                          max_rss_gib=max_rss_gib(),
+                          success_rate=results.metrics(big.trials.budget, rb)["success_rate"])
 
     print(json.dumps(res, indent=2))
     cli.write_json(args.out, res)

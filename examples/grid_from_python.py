@@ -6,4 +6,5 @@ config = {"trials": {"n": 4},
           "grid": {"axes": {"task.sigma": [0.01, 0.02], "controller.surprise_ratio": [1.0, 2.0]}}}
 cells = kmfdq.grid(config, progress=False)                           # or out="runs/grid": run directories
 for cell, r in cells.items():
-    print(f"{cell}: {r.metrics['success_rate']:.0%} reached, rollout of {len(r.metrics['provenance']['rollout'])} cells")
+    shared = len(r.metrics["provenance"]["rollout"])
+    print(f"{cell}: {r.metrics['success_rate']:.0%} reached, rollout of {shared} cells")

@@ -26,4 +26,5 @@ def random_walk(settings):
 kmfdq.register_controller("random_walk", random_walk)
 study = {"trials": {"n": 4, "budget": 10}}                           # the default study, smaller
 r = kmfdq.run(study, controller="random_walk", progress=False)      # or out="runs/mine": a run directory
-print(f"random_walk: {r.metrics['success_rate']:.0%} reached, final DQdist {r.arrays['final_dist'].round(2)}")
+reached, final = r.metrics["success_rate"], r.arrays["final_dist"].round(2)
+print(f"random_walk: {reached:.0%} reached, final DQdist {final}")

@@ -2,8 +2,9 @@
 
     python experiments/adaptation.py --config configs/adaptation.yaml --out runs/adaptation
 
-A thin wrapper kept for the command users know: the same as ``kmfdq adapt configs/adaptation.yaml --out runs/adaptation``
-(every option of ``kmfdq adapt --help``; the config defaults to configs/adaptation.yaml).
+A thin wrapper kept for the command users know: the same as
+``kmfdq adapt configs/adaptation.yaml --out runs/adaptation`` (every option of ``kmfdq adapt --help``; the config
+defaults to configs/adaptation.yaml).
 """
 
 from __future__ import annotations

@@ -14,7 +14,8 @@ class UsageError(Exception):
 
 
 class ConfigError(UsageError, ValueError):
-    """A config value is unknown, mistyped or impossible, or the config file cannot be read; the message names the key or file."""
+    """A config value is unknown, mistyped or impossible, or the config file cannot be read; the message names the key
+    or file."""
 
 
 class RunDirError(UsageError, OSError):

@@ -112,7 +112,8 @@ def main(argv: list[str] | None = None) -> None:
     print("joint travel (rad) | spectral radius median (max) | one-step gain median (max)")
     for dl, v in rows.items():
         v = np.asarray(v)
-        print(f"{dl:18.2f} | {np.median(v[:, 0]):.2f} ({v[:, 0].max():.2f}) | {np.median(v[:, 1]):.2f} ({v[:, 1].max():.2f})")
+        print(f"{dl:18.2f} | {np.median(v[:, 0]):.2f} ({v[:, 0].max():.2f}) | "
+              f"{np.median(v[:, 1]):.2f} ({v[:, 1].max():.2f})")
     print(f"gravity torque the looks cannot see, (I − D⁺D)·G over the limits: median {np.median(unseen):.2%} "
           f"(max {np.max(unseen):.2%})")
     if left:
@@ -123,4 +124,7 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
+    from kmfdq._runtime import xla_flags
+
+    xla_flags.apply_if_unstarted()  # the flags a study sets, before JAX starts
     cli.run(main)

@@ -49,15 +49,19 @@ def check_derivatives(name, f, args):
     args = tuple(jnp.asarray(np.asarray(a), ambient_dtype()) for a in args)
     argnums = tuple(range(len(args)))
     proj = jax.tree_util.tree_map(
-        lambda s: jnp.asarray(np.random.default_rng(0).normal(size=s.shape), ambient_dtype()), jax.eval_shape(f, *(a[0] for a in args))
+        lambda s: jnp.asarray(np.random.default_rng(0).normal(size=s.shape), ambient_dtype()),
+        jax.eval_shape(f, *(a[0] for a in args)),
     )
-    scalar = lambda *a: sum(jnp.sum(p * o) for p, o in zip(jax.tree_util.tree_leaves(proj), jax.tree_util.tree_leaves(f(*a))))  # noqa: E731
-    transforms = {"value": f, "grad": jax.grad(scalar, argnums), "jacfwd": jax.jacfwd(f, argnums), "jacrev": jax.jacrev(f, argnums)}
+    scalar = lambda *a: sum(jnp.sum(p * o)  # noqa: E731
+                            for p, o in zip(jax.tree_util.tree_leaves(proj), jax.tree_util.tree_leaves(f(*a))))
+    transforms = {"value": f, "grad": jax.grad(scalar, argnums), "jacfwd": jax.jacfwd(f, argnums),
+                  "jacrev": jax.jacrev(f, argnums)}
 
     @jax.jit
     def all_finite(*a):
         def point(*b):
-            return {k: jnp.all(jnp.array([jnp.all(jnp.isfinite(l)) for l in jax.tree_util.tree_leaves(tr(*b))])) for k, tr in transforms.items()}
+            return {k: jnp.all(jnp.array([jnp.all(jnp.isfinite(l)) for l in jax.tree_util.tree_leaves(tr(*b))]))
+                    for k, tr in transforms.items()}
 
         return jax.vmap(point)(*a)
 

@@ -106,3 +106,15 @@ def test_resume_needs_an_unfinished_run(full, tmp_path):
     (tmp_path / "metrics.json").write_text("{}")
     with pytest.raises(errors.RunDirError, match="complete run"):
         study.run(cfg_path, out=tmp_path, progress=False, resume=True)
+
+
+def test_a_checkpoint_written_under_renamed_keys_still_resumes():
+    """A run directory from before ``task:`` (σ and confirm under ``controller:``) matches the same config now."""
+    cfg = config.from_dict(config.SweepConfig, {**CFG, "task": {"sigma": 0.02}})
+    now = checkpoint.meta(cfg, "kmfdq", 1)
+    old = {**now, "config": {k: v for k, v in now["config"].items() if k != "task"}}
+    old["config"]["controller"] = {**now["config"]["controller"], "sigma": 0.02, "confirm": 1}
+    checkpoint.check_matches({"run": old}, now)
+    old["config"]["controller"]["sigma"] = 0.03
+    with pytest.raises(errors.ConfigError, match=r"config\.task\.sigma \(checkpoint 0\.03, now 0\.02\)"):
+        checkpoint.check_matches({"run": old}, now)

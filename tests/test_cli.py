@@ -12,9 +12,9 @@ import yaml
 from kmfdq.cli import common as cli
 from kmfdq import errors
 from kmfdq.output import report, rundir
+from support import compare, polygon, robustness  # the CLIs under test
 
 ROOT = Path(__file__).resolve().parents[1]
-from support import compare, polygon, robustness  # the CLIs under test
 
 
 def fails(main, argv, capsys):
@@ -34,7 +34,8 @@ def good(tmp_path):
     return path
 
 
-@pytest.mark.parametrize("main", [robustness.main, compare.main, polygon.main], ids=["robustness", "compare", "polygon"])
+@pytest.mark.parametrize("main", [robustness.main, compare.main, polygon.main],
+                         ids=["robustness", "compare", "polygon"])
 def test_config_file_problems_are_one_line(main, tmp_path, capsys):
     assert "no such file" in fails(main, ["--config", str(tmp_path / "missing.yaml")], capsys)
     assert "is a directory" in fails(main, ["--config", str(tmp_path)], capsys)
@@ -120,7 +121,8 @@ MESH_MODEL = """<mujoco><asset><mesh name="tet" vertex="0 0 0 1 0 0 0 1 0 0 0 1"
 
 
 def test_mjx_mesh_libraries_load_on_first_use():
-    """``kmfdq.sim.engine`` imports MJX without trimesh and scipy.spatial, and a mesh still converts (they load then)."""
+    """``kmfdq.sim.engine`` imports MJX without trimesh and scipy.spatial, and a mesh still converts (they load
+    then)."""
     code = f"""import sys, importlib.util
 from kmfdq.sim.engine import mujoco, mjx
 from mujoco.mjx._src import mesh

@@ -44,6 +44,7 @@ def test_unknown_controller_is_a_config_error_naming_the_key(tmp_path):
 
     bad = tmp_path / "bad.yaml"
     bad.write_text(yaml.safe_dump({**SMALL, "controllers": ["kmfdq", "pid"]}))
-    with pytest.raises(config.ConfigError, match=r"^controllers\[1\]: expected a registered controller, one of .*'pid'"):
+    with pytest.raises(config.ConfigError,
+                       match=r"^controllers\[1\]: expected a registered controller, one of .*'pid'"):
         compare.main(["--config", str(bad), "--out", str(tmp_path / "never")])
     assert not (tmp_path / "never").exists()

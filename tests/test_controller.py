@@ -28,7 +28,8 @@ def test_explores_first_then_regresses():
     s = CTRL.init(jax.random.key(0), p)
     for i in range(CFG.initial_explore):
         tau, s, d = DECIDE(s, p, target)
-        assert bool(s.exploring) and bool(d.exploring) and not bool(d.done) and np.all(np.abs(np.asarray(tau)) <= CFG.explore_scale * 10.0)
+        assert (bool(s.exploring) and bool(d.exploring) and not bool(d.done)
+                and np.all(np.abs(np.asarray(tau)) <= CFG.explore_scale * 10.0))
         # A fake arm whose displacement is linear in the torque.
         p2 = dq.mul(p, pose(0.05 * tau[2], 0.01 * tau))
         s = RECORD(s, p, tau, p2)
@@ -55,7 +56,8 @@ def test_confirm_looks_again_before_holding():
     near = dq.mul(p, pose(1e-4, [1e-4, 0, 0]))
     s = ctrl.init(jax.random.key(1), p)
     tau, s, d = ctrl.decide(s, p, near)  # the first look within σ: zero torque, not yet held
-    assert not bool(d.done) and not bool(d.exploring) and bool(kmf_dq.looked(s.done, s.within)) and np.all(np.asarray(tau) == 0)
+    assert (not bool(d.done) and not bool(d.exploring) and bool(kmf_dq.looked(s.done, s.within))
+            and np.all(np.asarray(tau) == 0))
     assert int(s.explore_left) == CFG.initial_explore  # a look is not an exploration
     s = ctrl.record(s, p, tau, p)
     assert int(s.memory.count) == 0  # and teaches nothing

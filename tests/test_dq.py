@@ -238,7 +238,8 @@ def test_log_oracle(record_metric):
     assert amb.sum() >= 6
     # Independent path through the 4×4 matrix log (less accurate near 180°, so only where w > 0.1).
     ok = xc[:, 0] > 0.1
-    mref = 0.5 * np.stack([pt.exponential_coordinates_from_transform(pt.transform_from_dual_quaternion(u)) for u in xc[ok]])
+    mref = 0.5 * np.stack([pt.exponential_coordinates_from_transform(pt.transform_from_dual_quaternion(u))
+                           for u in xc[ok]])
     merr = np.abs(ours[ok][:, [1, 2, 3, 5, 6, 7]] - mref).max()
     record_metric("oracle/log", err, ORACLE_TOL)
     record_metric("oracle/log(matrix path)", merr, ORACLE_TOL)
@@ -338,7 +339,8 @@ def sclerp_sample(seed):
 
 
 def np_dq_mul(a, b):
-    return np.concatenate([np_qmul(a[..., :4], b[..., :4]), np_qmul(a[..., :4], b[..., 4:]) + np_qmul(a[..., 4:], b[..., :4])], -1)
+    return np.concatenate([np_qmul(a[..., :4], b[..., :4]),
+                           np_qmul(a[..., :4], b[..., 4:]) + np_qmul(a[..., 4:], b[..., :4])], -1)
 
 
 @pytest.mark.parametrize("t", [0.0, 0.25, 0.5, 0.9, 1.0])
@@ -658,7 +660,8 @@ def test_triangle_inequality_search(record_metric):
         # Closed form of the argument: dist² = min_±|r₁ ∓ r₂|² + |Δt|²/4.
         cf_err = float(np.abs(np.asarray(j_dist(p, q)) - np_dist_closed_form(p, q)).max())
         rng = np.random.default_rng(81)
-        starts = np.concatenate([rng.normal(size=(128, 3, 6)), rng.normal(size=(128, 3, 6)) * [3, 3, 3, 0.05, 0.05, 0.05]])
+        starts = np.concatenate([rng.normal(size=(128, 3, 6)),
+                                 rng.normal(size=(128, 3, 6)) * [3, 3, 3, 0.05, 0.05, 0.05]])
         starts[:64, :, :3] *= np.pi / np.linalg.norm(starts[:64, :, :3], axis=-1, keepdims=True)  # near 180°
         worst_ascent = float(np.asarray(_ascent(starts)).max())
     record_metric("triangle/max violation (random, float64)", worst_random, 1e-14, note="normalised by 1+Σd")
@@ -765,7 +768,8 @@ def test_float32_near_identity(record_metric):
     p = np.roll(x, 1, axis=0)
     for t in (0.25, 0.5, 0.9):
         ts = np.full(len(x), t, np.float32)
-        se.append(_rel_err(j_sclerp(f32(p), f32(x), f32(ts)), np_sclerp(p.astype(np.float64), x64_, ts.astype(np.float64))))
+        se.append(_rel_err(j_sclerp(f32(p), f32(x), f32(ts)),
+                           np_sclerp(p.astype(np.float64), x64_, ts.astype(np.float64))))
     errs["sclerp"] = max(se)
     # Also against the library's own float64 evaluation of the same inputs.
     with x64():
@@ -774,7 +778,8 @@ def test_float32_near_identity(record_metric):
         cs = np.full(len(x), 2.5, np.float32)
         ours64["pow"] = _rel_err(j_pow(f32(x), f32(cs)), j_pow(x64_, cs.astype(np.float64)))
         ts = np.full(len(x), 0.5, np.float32)
-        ours64["sclerp"] = _rel_err(j_sclerp(f32(p), f32(x), f32(ts)), j_sclerp(p.astype(np.float64), x64_, ts.astype(np.float64)))
+        ours64["sclerp"] = _rel_err(j_sclerp(f32(p), f32(x), f32(ts)),
+                                    j_sclerp(p.astype(np.float64), x64_, ts.astype(np.float64)))
         # The float32 path must really be float32, even in an x64 session.
         assert j_log(f32(x)).dtype == jnp.float32
     for k in errs:
@@ -840,14 +845,16 @@ DQ_GRAD_CASES = {
     "dq.log": lambda: (dq.log, (_grad_points(),)),
     "dq.exp": lambda: (dq.exp, (_exp_points(),)),
     "dq.pow": lambda: (dq.pow, (_grad_points(), _scal(len(_grad_points()), [0.0, 0.37, 1.0, 2.0, -0.5]))),
-    "dq.sclerp": lambda: (dq.sclerp, (*_partners(_grad_points()), _scal(len(_partners(_grad_points())[0]), [0.0, 0.3, 1.0]))),
+    "dq.sclerp": lambda: (dq.sclerp, (*_partners(_grad_points()),
+                                      _scal(len(_partners(_grad_points())[0]), [0.0, 0.3, 1.0]))),
     "dq.dist": lambda: (dq.dist, _partners(_grad_points())),
     "dq.dist_sq": lambda: (dq.dist_sq, _partners(_grad_points())),
     "dq.rel": lambda: (dq.rel, _partners(_grad_points())),
     "dq.scale": lambda: (dq.scale, (_grad_points(), _scal(len(_grad_points()), [0.0, 1.0, 2.0, 0.5, -1.0]))),
     "dq.lc": lambda: (
         dq.lc,
-        (np.stack(_partners(_grad_points()), axis=-2), np.resize(np.array([[0.4, 0.6], [1.0, 0.0], [0.0, 0.0], [1.0, 1.0]]), (len(_partners(_grad_points())[0]), 2))),
+        (np.stack(_partners(_grad_points()), axis=-2),
+         np.resize(np.array([[0.4, 0.6], [1.0, 0.0], [0.0, 0.0], [1.0, 1.0]]), (len(_partners(_grad_points())[0]), 2))),
     ),
 }
 

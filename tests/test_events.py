@@ -129,7 +129,8 @@ def test_an_event_takes_effect_at_exactly_its_primitive(changed):
             continue
         q = jnp.asarray(a["qpos_trace"][i], dtype)
         drawn = dataclasses.replace(cfg.arm, dh=tuple(
-            dataclasses.replace(row, a=row.a * float(f), d=row.d * float(f)) for row, f in zip(cfg.arm.dh, a["link_scale"][i])))
+            dataclasses.replace(row, a=row.a * float(f), d=row.d * float(f))
+            for row, f in zip(cfg.arm.dh, a["link_scale"][i])))
         # the pose after primitive s − 1 is the drawn arm's
         assert float(dq.dist(jnp.asarray(a["pose_trace"][i, s - 1]), mjx_arm.dh_fk(drawn, q[s - 1]))) < 5e-5, i
         for t in (s, int(a["steps"][i]) - 1):  # the first primitive on the changed arm, and the last
@@ -188,7 +189,8 @@ ADAPT = {**{k: v for k, v in PAYLOAD.items() if k != "events"}, "controllers": [
     ({"scenarios": []}, "scenarios", "at least one"),
     ({"scenarios": [{"name": "a"}, {"name": "a"}]}, "scenarios[1].name", "used once"),
     ({"scenarios": [{"name": "../x"}]}, "scenarios[0].name", "a directory name"),
-    ({"scenarios": [{"name": "a", "events": [{"at": 3, "tool": [1, 2]}]}]}, "scenarios[0].events[0].tool", "3 coordinates"),
+    ({"scenarios": [{"name": "a", "events": [{"at": 3, "tool": [1, 2]}]}]},
+     "scenarios[0].events[0].tool", "3 coordinates"),
     ({"scenarios": [{"name": "a", "observation": {"noise_orientation_deg": -1}}]},
      "scenarios[0].observation.noise_orientation_deg", "≥ 0"),
     ({"scenarios": [{"name": "a", "set": ["controller.bogus=1"]}]}, "scenarios[0].set", "a setting of the config"),

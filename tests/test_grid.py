@@ -12,9 +12,9 @@ from kmfdq.studies import grids, study
 from kmfdq.controllers import registry
 from kmfdq.harness import family, sweep
 from support import SMALL, TRAJECTORY
+from support import robustness  # the CLI under test
 
 ROOT = Path(__file__).resolve().parents[1]
-from support import robustness  # the CLI under test
 
 
 def test_product_and_zip_expand_and_each_cell_is_a_validated_config():
@@ -42,7 +42,8 @@ def test_set_on_the_command_line_overrides_and_adds_axes():
     ({"axes": {"controller.k": 3}}, [], r"^grid\.axes\.controller\.k: expected a non-empty list"),
     ({"axes": {"controller.k": [3, "four"]}}, [], r"^grid cell 001-k=four: controller\.k: expected"),
     ({"axes": {"controller.k": [3, 0]}}, [], r"^grid cell 001-k=0: controller\.k: expected k ≥ 1"),
-    ({"mode": "zip", "axes": {"controller.k": [3, 4], "task.sigma": [0.01]}}, [], r"^grid\.axes: expected lists of one length"),
+    ({"mode": "zip", "axes": {"controller.k": [3, 4], "task.sigma": [0.01]}}, [],
+     r"^grid\.axes: expected lists of one length"),
     ({"mode": "cross", "axes": {"controller.k": [3]}}, [], r"^grid\.mode: expected one of"),
     ({"axes": {"controller.k": [3]}, "extra": 1}, [], r"^grid\.extra: expected one of"),
     ({"max_cells": 4, "axes": {"controller.k": [3, 4, 5], "task.sigma": [0.01, 0.02]}}, [],
@@ -89,7 +90,8 @@ def test_cells_differing_in_traced_settings_share_one_rollout_and_one_compiled_p
     ids = [c.id for c in cells]
     assert all(r.metrics["provenance"]["rollout"] == ids for r in runs.values())
     fam = family.family(registry.get("kmfdq"), cells[0].config)
-    assert sweep.programs(cells[0].config, fam, registry.get("kmfdq")).run_chunk._cache_size() == 1  # one compile for the four cells
+    # one compile for the four cells
+    assert sweep.programs(cells[0].config, fam, registry.get("kmfdq")).run_chunk._cache_size() == 1
     for cell in (cells[3],):  # σ 0.03, ratio 0.5
         plain = study.run(cell.config, progress=False)
         for k in TRAJECTORY:
@@ -138,7 +140,8 @@ def test_the_model_based_baseline_keeps_the_arms_numbers_as_constants():
     base = config.from_dict(config.SweepConfig, SMALL)
     other = config.replace(base, {"arm.damping": (0.5, 0.5, 0.5), "primitive.brake_damping": 20.0})
     assert config.ProgramKey.of(base, registry.get("kmfdq")) == config.ProgramKey.of(other, registry.get("kmfdq"))
-    assert config.ProgramKey.of(base, registry.get("model_based")) != config.ProgramKey.of(other, registry.get("model_based"))
+    assert (config.ProgramKey.of(base, registry.get("model_based"))
+            != config.ProgramKey.of(other, registry.get("model_based")))
     late = [config.from_dict(config.SweepConfig, {**SMALL, "events": [{"at": at, "mass_scale": [1, 1, 2]}]})
             for at in (3, 9)]
     assert config.ProgramKey.of(late[0], registry.get("kmfdq")) == config.ProgramKey.of(late[1], registry.get("kmfdq"))

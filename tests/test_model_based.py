@@ -43,7 +43,8 @@ def step():
     """init, then one control step (decide, the primitive on the MJX arm, record) of the eight trials."""
     dtype = ambient_dtype()
     fam = family.family(registry.get("model_based"), CFG)
-    ro = sweep.programs(CFG, fam, registry.get("model_based"))  # the programs of the small study below (sweep.run's): compiled once
+    # the programs of the small study below (sweep.run's): compiled once
+    ro = sweep.programs(CFG, fam, registry.get("model_based"))
     knobs = [family.knobs(fam, CFG)[k] for k in fam.knobs]
     arms = rollout.nominal_setup(CFG.arm, 8, 1, dtype)._replace(  # a budget of one control step
         sigma=jnp.full((8,), CFG.task.sigma, dtype), knobs=jnp.tile(jnp.asarray(knobs, dtype), (8, 1)))

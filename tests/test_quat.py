@@ -159,7 +159,8 @@ def test_axis_angle_oracle(record_metric):
     ref_aa = pbr.axis_angles_from_quaternions(ref)
     # Compare rotation vectors; at exactly π the axis is only defined up to sign.
     rv, rvm, rvr = ax2 * an2[:, None], axm * anm[:, None], ref_aa[:, :3] * ref_aa[:, 3:]
-    aerr = np.minimum(np.abs(rv - rvr).max(-1), np.where(np.isclose(an2, np.pi, atol=1e-9), np.abs(rv + rvr).max(-1), np.inf))
+    aerr = np.minimum(np.abs(rv - rvr).max(-1),
+                      np.where(np.isclose(an2, np.pi, atol=1e-9), np.abs(rv + rvr).max(-1), np.inf))
     aerr = max(aerr.max(), np.abs(rvm - rv).max())
     record_metric("quat oracle/from_axis_angle", err, ORACLE_TOL)
     record_metric("quat oracle/to_axis_angle", aerr, ORACLE_TOL)
@@ -184,7 +185,8 @@ def _Rz(a):
 
 def euler_sample(seed):
     rng = np.random.default_rng(seed)
-    e = np.stack([rng.uniform(-np.pi, np.pi, NQ), rng.uniform(-np.pi / 2, np.pi / 2, NQ), rng.uniform(-np.pi, np.pi, NQ)], -1)
+    e = np.stack([rng.uniform(-np.pi, np.pi, NQ), rng.uniform(-np.pi / 2, np.pi / 2, NQ),
+                  rng.uniform(-np.pi, np.pi, NQ)], -1)
     e[:12, 1] = np.pi / 2  # gimbal lock
     e[12:24, 1] = -np.pi / 2
     e[24:30] = 0
@@ -207,7 +209,8 @@ def test_euler_oracle(record_metric):
     rerr = q_err(q_back, q).max()  # the angles returned give back the rotation
     generic = np.abs(np.cos(e[:, 1])) > 1e-3
     aerr = np.abs(e_back[generic] - e[generic]).max()  # and are the same angles away from the lock
-    perr = np.abs(e_back[generic] - np.stack([pr.euler_from_matrix(r, 0, 1, 2, extrinsic=False) for r in ref[generic]])).max()
+    perr = np.abs(e_back[generic]
+                  - np.stack([pr.euler_from_matrix(r, 0, 1, 2, extrinsic=False) for r in ref[generic]])).max()
     record_metric("quat oracle/from_euler_xyz", err, ORACLE_TOL)
     record_metric("quat oracle/from_euler∘to_euler (mod ±, incl. gimbal lock)", rerr, ORACLE_TOL)
     record_metric("quat oracle/to_euler_xyz (|cos e2| > 1e-3)", max(aerr, perr), 1e-9)
@@ -290,7 +293,8 @@ def test_log_exp_pow_oracle(record_metric):
 
 _coord = st.floats(-1, 1, allow_nan=False, allow_infinity=False)
 _random = st.tuples(_coord, _coord, _coord, _coord).filter(lambda q: sum(c * c for c in q) > 1e-2)
-quats = st.one_of(_random, st.sampled_from([tuple(s) for s in SPECIAL])).map(lambda q: np.asarray(q, float) / np.linalg.norm(q))
+quats = st.one_of(_random, st.sampled_from([tuple(s) for s in SPECIAL])).map(
+    lambda q: np.asarray(q, float) / np.linalg.norm(q))
 vectors = st.tuples(*[st.floats(-3, 3, allow_nan=False, allow_infinity=False)] * 3).map(np.asarray)
 
 
@@ -392,7 +396,8 @@ def test_float32_near_identity(record_metric):
     q64 = q.astype(np.float64)
     f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
     s = np.linalg.norm(q64[:, 1:], axis=-1)
-    ref_log = np.concatenate([0.5 * np.log(np.sum(q64**2, -1))[:, None], q64[:, 1:] * (np.arctan2(s, q64[:, 0]) / s)[:, None]], -1)
+    ref_log = np.concatenate([0.5 * np.log(np.sum(q64**2, -1))[:, None],
+                              q64[:, 1:] * (np.arctan2(s, q64[:, 0]) / s)[:, None]], -1)
 
     def rel(a, b):
         a, b = np.asarray(a, float), np.asarray(b, float)
@@ -401,13 +406,15 @@ def test_float32_near_identity(record_metric):
     errs = {"log": rel(j_log(f32(q)), ref_log)}
     v = ref_log.astype(np.float32)
     th = np.linalg.norm(v[:, 1:].astype(float), axis=-1)
-    errs["exp"] = rel(j_exp(f32(v)), np.exp(v[:, :1].astype(float)) * np.concatenate([np.cos(th)[:, None], v[:, 1:] * (np.sin(th) / th)[:, None]], -1))
+    errs["exp"] = rel(j_exp(f32(v)), np.exp(v[:, :1].astype(float))
+                      * np.concatenate([np.cos(th)[:, None], v[:, 1:] * (np.sin(th) / th)[:, None]], -1))
     p = np.roll(q, 1, 0)
     with x64():
         sref = np.asarray(j_slerp(p.astype(np.float64), q64, np.full(NQ, 0.3)))
     errs["slerp"] = rel(j_slerp(f32(p), f32(q), f32(np.full(NQ, 0.3))), sref)
     axis, angle = j_to_axis_angle(f32(q))
-    errs["to_axis_angle (angle, relative)"] = float(np.abs(np.asarray(angle, float) / (2 * np.arctan2(s, q64[:, 0])) - 1).max())
+    errs["to_axis_angle (angle, relative)"] = float(
+        np.abs(np.asarray(angle, float) / (2 * np.arctan2(s, q64[:, 0])) - 1).max())
     for k, e in errs.items():
         record_metric(f"quat float32 near identity/{k}", e, 1e-6)
     assert max(errs.values()) <= 1e-6, errs
@@ -430,7 +437,8 @@ def _pairs():
 
 def _matrices():
     m = np.stack([pr.matrix_from_quaternion(a) for a in _grad_quats()])
-    exact = np.array([np.eye(3), np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1]), [[0, 0, 1], [0, -1, 0], [1, 0, 0.0]]])
+    exact = np.array([np.eye(3), np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1]),
+                      [[0, 0, 1], [0, -1, 0], [1, 0, 0.0]]])
     return np.concatenate([m, exact])
 
 
@@ -488,7 +496,8 @@ def test_batch_shapes(shape, record_metric):
     axis = rng.normal(size=(n, 3))
     args = (
         q, rand_quat(rng, n), rng.uniform(-1, 2, n), rng.uniform(-1, 1, (n, 3)),
-        pbr.matrices_from_quaternions(rand_quat(rng, n)), rng.uniform(-1.5, 1.5, (n, 3)), axis / np.linalg.norm(axis, axis=-1, keepdims=True),
+        pbr.matrices_from_quaternions(rand_quat(rng, n)), rng.uniform(-1.5, 1.5, (n, 3)),
+        axis / np.linalg.norm(axis, axis=-1, keepdims=True),
     )
     args = tuple(A(a.reshape(shape + a.shape[1:])) for a in args)
     flat = [a.reshape((n,) + a.shape[len(shape) :]) for a in args]

@@ -164,7 +164,8 @@ def test_batch_of_differing_arms_matches_each_native_model(execute, record_metri
     dtype = model.body_pos.dtype
     bm, axes = mjx_arm.instances(model, a, mjx_arm.Variation(jnp.asarray(scale, dtype), jnp.asarray(masses, dtype)))
     q0, tau = zip(*(_one_primitive(a, seed) for seed in range(4)))
-    run = jax.jit(jax.vmap(lambda m, q, t: P.execute(m, mjx_arm.reset(m, q), t, PRIM, a.timestep), in_axes=(axes, 0, 0)))
+    run = jax.jit(jax.vmap(lambda m, q, t: P.execute(m, mjx_arm.reset(m, q), t, PRIM, a.timestep),
+                           in_axes=(axes, 0, 0)))
     data = run(bm, jnp.asarray(np.stack(q0), dtype), jnp.asarray(np.stack(tau), dtype))
     for i in range(4):
         actual = dataclasses.replace(arm.scaled(a, scale[i]), link_masses=tuple(masses[i]))

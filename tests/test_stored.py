@@ -184,7 +184,8 @@ def test_a_cli_can_prefetch_before_the_simulator_is_imported():
     import sys
     from pathlib import Path
 
-    code = ("import sys; from kmfdq import config; from kmfdq.harness import prefetch; from kmfdq.controllers import registry; prefetch.start(config.SweepConfig(), registry.get(\"kmfdq\")); "
+    code = ("import sys; from kmfdq import config; from kmfdq.harness import prefetch; "
+            "from kmfdq.controllers import registry; prefetch.start(config.SweepConfig(), registry.get(\"kmfdq\")); "
             "assert 'mujoco' not in sys.modules, sorted(m for m in sys.modules if 'mujoco' in m)")
     root = Path(__file__).resolve().parents[1]
     p = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=300,

@@ -1,6 +1,7 @@
 """The batched harness end to end on small configs: outputs, determinism, batch independence, NaN."""
 
 import json
+import sys
 from pathlib import Path
 
 import jax
@@ -14,12 +15,10 @@ from kmfdq.algebra import dq
 from kmfdq.harness import results, sweep, trials
 from kmfdq.studies import study
 from kmfdq.controllers.kmf_dq import Controller, Decision, kmfdq
+from support import robustness  # the CLI under test
+from support import SMALL, TRAJECTORY
 
 ROOT = Path(__file__).resolve().parents[1]
-import sys
-
-from support import robustness  # the CLI under test
-from support import SMALL, TRAJECTORY  # noqa: E402
 
 # One controller/arm/chunk setting for every test here (support.SMALL), so they share compiled code:
 # the budget is a run-time argument, so the end-to-end run (budget 30) and the short batch-size and
@@ -195,7 +194,8 @@ def test_any_controller_state_runs_through_the_harness(tiny_run):
         k = jax.random.wrap_key_data(key[i])
         for step in range(3):
             k, sub = jax.random.split(k)
-            np.testing.assert_array_equal(r.arrays["tau_trace"][i, step], jax.random.uniform(sub, (3,), r.arrays["tau_trace"].dtype, -1, 1))
+            np.testing.assert_array_equal(r.arrays["tau_trace"][i, step],
+                                          jax.random.uniform(sub, (3,), r.arrays["tau_trace"].dtype, -1, 1))
 
 
 def test_python_entry_point_writes_a_run_directory(tmp_path, small_run):
@@ -259,12 +259,13 @@ def test_sharded_over_two_devices_gives_the_same_results(hundred):
     import jax
 
     # 16 trials over 2 devices: 8 per device, each stepping the same 8-lane batches as on one device.
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2".strip()  # and this process's
+    env = {**os.environ, "XLA_FLAGS": flags,
            "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir}
     cfg = {**SMALL, "trials": {**SMALL["trials"], "n": 16}}
     code = SHARDED.format(cfg=json.dumps(cfg), keys=TRAJECTORY)
     # As many devices as this 2-core machine has pool threads: the batched-LAPACK deadlock of
-    # kmfdq/host_devices.py is possible (never seen in this short run); a hang fails here, not CI's clock.
+    # kmfdq/_runtime/xla_flags.py is possible (never seen in this short run); a hang fails here, not CI's clock.
     p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr[-3000:]
     two = {k: np.asarray(v, hundred[k].dtype) for k, v in json.loads(p.stdout.strip().splitlines()[-1]).items()}

@@ -194,7 +194,8 @@ def _wait(fut: concurrent.futures.Future, fallback):
 
 
 def _index(store: Path, name: str, key: str) -> Path:
-    """The file naming the program ``name`` under ``key`` ran last (its inputs' shapes are not known before the call)."""
+    """The file naming the program ``name`` under ``key`` ran last (its inputs' shapes are not known before the
+    call)."""
     return store / f"{name}-{hashlib.sha256(f'{key}|{source_key()}'.encode()).hexdigest()[:24]}.last"
 
 

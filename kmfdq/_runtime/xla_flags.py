@@ -23,8 +23,8 @@ thread is always free. Asking for more (``--host-devices 2`` on 2 cores) still w
 XLA fixes the CPU device count when JAX starts, so ``apply`` runs before ``import jax`` (this
 module imports nothing of JAX). The trial axis of a sweep is split over every device, so N devices
 use N cores; each device steps the same lane batches, so results depend on N only through float32
-round-off (docs/reproducibility.md). On a GPU host the GPUs are the devices and this changes nothing. A device count already set
-in XLA_FLAGS (``--xla_force_host_platform_device_count``) wins.
+round-off (docs/reproducibility.md). On a GPU host the GPUs are the devices and this changes nothing.
+A device count already set in XLA_FLAGS (``--xla_force_host_platform_device_count``) wins.
 """
 
 from __future__ import annotations
@@ -79,8 +79,10 @@ def default_count() -> int:
 
 
 def apply(argv: list[str], default: int | None = None) -> int:
-    """Sets XLA_FLAGS for ``--host-devices`` (default: ``default_count()``); returns the count asked for."""
+    """What a command line sets before JAX starts: XLA_FLAGS for ``--host-devices`` (default:
+    ``default_count()``) and the code-generation flag (:func:`apply_if_unstarted`); returns the count."""
     n = requested(argv, default_count() if default is None else default)
     if n > 1:
         _add_flag(FLAG, n)
+    apply_if_unstarted()
     return n

@@ -33,7 +33,8 @@ def study_parser(doc: str, config: str, name: str, kind: str = "output directory
 
 
 def bench_parser(doc: str, config: str, reps: int) -> argparse.ArgumentParser:
-    """A benchmark's parser: ``--config``, ``--reps`` (timed runs, best kept), ``--out`` (a JSON file) and ``--host-devices``."""
+    """A benchmark's parser: ``--config``, ``--reps`` (timed runs, best kept), ``--out`` (a JSON file) and
+    ``--host-devices``."""
     ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default=config)
     ap.add_argument("--reps", type=int, default=reps)
@@ -43,7 +44,8 @@ def bench_parser(doc: str, config: str, reps: int) -> argparse.ArgumentParser:
 
 
 def guarded(main: Callable[[], object], argv0: str | None = None) -> None:
-    """Runs ``main()``; a ``UsageError`` prints ``<prog>: error: <message>`` (no traceback) and exits 2, as argparse does."""
+    """Runs ``main()``; a ``UsageError`` prints ``<prog>: error: <message>`` (no traceback) and exits 2, as argparse
+    does."""
     try:
         main()
     except UsageError as e:

@@ -221,8 +221,7 @@ def main(argv: list[str] | None = None) -> dict:
     argv = sys.argv[1:] if argv is None else list(argv)
     from kmfdq._runtime import xla_flags
 
-    xla_flags.apply(argv)  # before JAX starts: the device count, then the code-generation flag
-    xla_flags.apply_if_unstarted()
+    xla_flags.apply(argv)  # before JAX starts: the device count and the code-generation flag
     _one_line_warnings()
     ap = parser()
     args = ap.parse_args(argv)

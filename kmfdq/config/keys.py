@@ -69,8 +69,8 @@ class ProgramKey:
             except ConfigError:
                 pass
         c = replace(cfg, reset)
-        return ProgramKey(spec.name if spec is not None else "", Settings.of(c), c.run.chunk, c.run.lanes, tuple(dataclasses.replace(e, at=0) for e in c.events), c.observation,
-                          devices)
+        return ProgramKey(spec.name if spec is not None else "", Settings.of(c), c.run.chunk, c.run.lanes,
+                          tuple(dataclasses.replace(e, at=0) for e in c.events), c.observation, devices)
 
     @property
     def arm(self) -> Arm:

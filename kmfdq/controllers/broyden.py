@@ -81,7 +81,8 @@ def broyden(cfg: ControllerConfig, bcfg: BroydenConfig, n_joints: int, tau_max,
         return tau, new, Decision(done=done, exploring=exploring)
 
     def record(state: State, pose_before: Array, tau: Array, pose_after: Array) -> State:
-        """Exploration: accumulate the least-squares fit and take Ĵ from it after the last one; else the secant update."""
+        """Exploration: accumulate the least-squares fit and take Ĵ from it after the last one; else the secant
+        update."""
         dy = tangent(dq.rel(pose_before, pose_after))
         sbb = state.sbb + jnp.outer(tau, tau)
         sby = state.sby + jnp.outer(tau, dy)

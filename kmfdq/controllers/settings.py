@@ -18,7 +18,8 @@ class TaskConfig:
     holds after ``confirm`` looks in a row within σ (``kmfdq.controllers.task.hold``)."""
 
     sigma: float = traced(0.01)  # termination accuracy on DQdist
-    confirm: int = traced(1)  # hold after this many looks in a row within σ (a look: zero torque); >1 for a noisy camera
+    confirm: int = traced(1)  # hold after this many looks in a row within σ (a look: zero torque); >1 for a noisy
+                              # camera
 
     def validate(self, key: str) -> None:
         _check(self.sigma > 0, f"{key}.sigma", "a termination accuracy σ > 0")
@@ -71,7 +72,8 @@ class ControllerConfig:
     reexplore_max: int = traced(40)
     surprise_ratio: float = traced(2.0)
     surprise_min: float = traced(0.005)
-    forget: str = "surprise"  # after a surprise, older entries are neighbours only when fresh ones run short; "none": never
+    forget: str = "surprise"  # after a surprise, older entries are neighbours only when fresh ones run short;
+                              # "none": never
     holding: str = "none"  # "learned": a holding torque learned from the drift its look phases show (under gravity)
     probe: float = traced(0.1)  # the holding scheme's probe: + this fraction of each joint's torque limit
     probes: int | None = None  # ... joints probed in each primitive's look (a drift-matrix column each); None: n
@@ -89,7 +91,8 @@ class ControllerConfig:
 
     def validate(self, key: str) -> None:
         _check(self.k is None or self.k >= 1, f"{key}.k", "k ≥ 1 nearest neighbours, or null for n + 1")
-        _check(self.memory is None or self.memory >= 1, f"{key}.memory", "a memory size ≥ 1, or null for room for a trial")
+        _check(self.memory is None or self.memory >= 1, f"{key}.memory",
+               "a memory size ≥ 1, or null for room for a trial")
         _check(self.step_cap > 0, f"{key}.step_cap", "a ScLERP step cap > 0")
         _check(0 <= self.final_cap <= self.step_cap, f"{key}.final_cap", "a last-step cap in [0, step_cap]")
         _check(self.initial_explore is None or self.initial_explore >= 0, f"{key}.initial_explore",

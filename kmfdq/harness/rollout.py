@@ -182,7 +182,8 @@ def make_rollout(key: ProgramKey, ctrl: Controller | Family) -> Rollout:
     repeated runs of one config reuse the compiled code; a named family's programs are also kept on
     disk under ``key.text()`` (``kmfdq._runtime.stored``).
     """
-    desc, prim, chunk, devices, events, obs = key.arm, key.primitive, key.chunk, key.devices, key.events, key.observation
+    desc, prim, chunk, devices, events, obs = (key.arm, key.primitive, key.chunk, key.devices, key.events,
+                                               key.observation)
     family = ctrl if isinstance(ctrl, Family) else Family.fixed(ctrl)
 
     def controller(s: Setup) -> Controller:

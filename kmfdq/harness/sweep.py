@@ -265,7 +265,8 @@ class Traces:
         self.flush()
         x = self.x
         for i, u in enumerate(self.until):
-            x.dist[i, u:], x.tau[i, u:], x.pose[i, u:], x.qpos[i, u:] = final_dist[i], 0, x.pose[i, u - 1], x.qpos[i, u - 1]
+            x.dist[i, u:], x.tau[i, u:], x.pose[i, u:], x.qpos[i, u:] = (final_dist[i], 0, x.pose[i, u - 1],
+                                                                          x.qpos[i, u - 1])
         return x
 
 

@@ -49,7 +49,8 @@ def table(m: dict) -> str:
         r = m["rest"]
         rows += [(f"held through a {r['seconds']:g} s rest", _fmt(100 * r["success_rate_held"], ".1f") + " %"),
                  ("rest drift mm / deg median (max)", f"{_fmt(r['drift_mm_median'], '.3f')} / "
-                  f"{_fmt(r['drift_deg_median'], '.3f')} ({_fmt(r['drift_mm_max'], '.3f')} / {_fmt(r['drift_deg_max'], '.3f')})")]
+                  f"{_fmt(r['drift_deg_median'], '.3f')} ({_fmt(r['drift_mm_max'], '.3f')} / "
+                  f"{_fmt(r['drift_deg_max'], '.3f')})")]
     w = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{w}}  {v}" for k, v in rows)
 
@@ -60,7 +61,8 @@ def compare_table(metrics: dict[str, dict]) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, m in metrics.items():
         lines.append("| " + " | ".join((
-            name, _fmt(100 * m["success_rate"], ".0f") + " %", _fmt(100 * m["success_rate_control_steps"], ".0f") + " %",
+            name, _fmt(100 * m["success_rate"], ".0f") + " %",
+            _fmt(100 * m["success_rate_control_steps"], ".0f") + " %",
             f"{_fmt(m['steps_median'], 'g')} / {_fmt(m['steps_p90'], '.1f')}",
             f"{_fmt(m['pos_err_mm_median'], '.2f')} mm, {_fmt(m['ori_err_deg_median'], '.2f')}°",
             ", ".join(f"{k} {v}" for k, v in m["failures"].items() if v))) + " |")
@@ -94,7 +96,8 @@ def adaptation_table(metrics: dict[str, dict[str, dict]]) -> str:
             after = "—" if ev is None else (
                 f"{_fmt(ev['success_rate_after_change'] and 100 * ev['success_rate_after_change'], '.0f')} % "
                 f"of {ev['trials_changed']}")
-            since = "—" if ev is None else f"{_fmt(ev['steps_from_change_median'], 'g')} / {_fmt(ev['steps_from_change_p90'], '.1f')}"
+            since = "—" if ev is None else (
+                f"{_fmt(ev['steps_from_change_median'], 'g')} / {_fmt(ev['steps_from_change_p90'], '.1f')}")
             lines.append("| " + " | ".join((
                 scenario, name, _fmt(100 * m["success_rate"], ".0f") + " %", after, since,
                 "—" if ev is None else _fmt(ev["explored_after_change_mean"], ".1f"),

@@ -68,7 +68,8 @@ def claim(out: str | Path | None, name: str, overwrite: bool = False, resume: bo
 
 
 def write_atomic(path: Path, data: bytes | str) -> None:
-    """Writes ``path`` via a temporary name and a rename, so a crash or a full disk never leaves half a file under the real name."""
+    """Writes ``path`` via a temporary name and a rename, so a crash or a full disk never leaves half a file under the
+    real name."""
     tmp = path.with_name(f".{path.name}.tmp")
     try:
         tmp.write_bytes(data.encode() if isinstance(data, str) else data)

@@ -82,7 +82,8 @@ def mjcf(arm: Arm = Arm()) -> str:
             f'{indent}  <inertial pos="{_fmt(f["body_ipos"][i + 1])}" quat="{_fmt(f["body_iquat"][i + 1])}"'
             f' mass="{float(f["body_mass"][i + 1])!r}" diaginertia="{_fmt(f["body_inertia"][i + 1])}"/>',
             f'{indent}  <geom name="link{i + 1}" type="capsule" fromto="0 0 0 {_fmt(seg)}" size="{LINK_RADIUS!r}"/>'
-            if np.linalg.norm(seg) > 0 else f'{indent}  <geom name="link{i + 1}" type="sphere" size="{LINK_RADIUS!r}"/>',
+            if np.linalg.norm(seg) > 0
+            else f'{indent}  <geom name="link{i + 1}" type="sphere" size="{LINK_RADIUS!r}"/>',
         ]
         indent += "  "
     lines.append(f'{indent}<site name="{EE_SITE}" pos="{_fmt(f["site_pos"][0])}" quat="{_fmt(g["site_quat"])}"'

@@ -35,7 +35,8 @@ def compare(cfg_or_path: Any, out: str | Path | None = None, progress: bool = Tr
         plots.compare_curves(study.trials.budget, {k: r.arrays for k, r in runs.items()}, path / "compare.png")
         rundir.write_atomic(path / "config.yaml", rundir.config_yaml(cfg))
         rundir.write_atomic(path / "compare.md", report.compare_table(metrics) + "\n")
-        rundir.write_atomic(path / "compare.json", json.dumps(metrics, indent=2) + "\n")  # last: the comparison is complete
+        rundir.write_atomic(path / "compare.json",
+                            json.dumps(metrics, indent=2) + "\n")  # last: the comparison is complete
     return runs
 
 

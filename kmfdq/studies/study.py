@@ -128,7 +128,8 @@ def _finish(cfg: SweepConfig, name: str, arrays: dict, timed: dict, age, path: P
 
 @contextlib.contextmanager
 def _stop_on_sigint(saver):
-    """While a checkpointed study runs, the first Ctrl-C asks it to checkpoint and stop at the next chunk; a second one stops at once."""
+    """While a checkpointed study runs, the first Ctrl-C asks it to checkpoint and stop at the next chunk; a second one
+    stops at once."""
     if saver is None or threading.current_thread() is not threading.main_thread():
         yield
         return

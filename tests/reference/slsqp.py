@@ -133,7 +133,8 @@ def tangent_guess(q_d, Q, ridge=1e-7):
     psi = tan(np.asarray(Q, np.float64)).T
     y = tan(np.asarray(q_d, np.float64))
     g = psi.T @ psi
-    return np.linalg.solve(g + ridge * np.trace(g) / g.shape[0] * np.eye(g.shape[0]) + 1e-300 * np.eye(g.shape[0]), psi.T @ y)
+    return np.linalg.solve(g + ridge * np.trace(g) / g.shape[0] * np.eye(g.shape[0]) + 1e-300 * np.eye(g.shape[0]),
+                           psi.T @ y)
 
 
 def slsqp(q_d, Q, w0, A=None, tau=None, *, formulation="dist", ftol=1e-10, maxiter=500):
