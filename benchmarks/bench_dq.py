@@ -119,7 +119,4 @@ def main(argv=None) -> dict:
 
 
 if __name__ == "__main__":
-    from kmfdq._runtime import xla_flags
-
-    xla_flags.apply_if_unstarted()  # the flags a study sets, before JAX starts
     cli.run(main)

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 from typing import Callable
 
+from kmfdq._runtime import xla_flags
 from kmfdq.errors import UsageError
 from kmfdq.output.rundir import make_writable, write_atomic
 
@@ -55,7 +56,8 @@ def guarded(main: Callable[[], object], argv0: str | None = None) -> None:
 
 
 def run(main: Callable[[], object], argv0: str | None = None) -> None:
-    """A CLI's ``__main__``: ``guarded(main)``, then the process ends without the interpreter's teardown.
+    """A CLI's ``__main__``: the XLA flags a study sets (``xla_flags.apply_if_unstarted``), ``guarded(main)``,
+    then the process ends without the interpreter's teardown.
 
     Tearing down a process that has loaded JAX's compiled programs (destroying the XLA client, the
     loaded executables and every module) takes most of a second here, longer than a short study's
@@ -64,6 +66,7 @@ def run(main: Callable[[], object], argv0: str | None = None) -> None:
     Errors and ``SystemExit`` take the normal way out, and so does a process under a profiler or a
     tracer (``python -m cProfile``, a debugger), which writes its results after the script returns.
     """
+    xla_flags.apply_if_unstarted()  # the code-generation flag a study sets, before JAX starts
     guarded(main, argv0)
     if sys.getprofile() is not None or sys.gettrace() is not None:
         return
