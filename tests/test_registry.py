@@ -4,6 +4,7 @@ compiled program."""
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import numpy as np
 import pytest
@@ -64,6 +65,7 @@ def test_a_registered_controller_runs_by_name_with_its_factorys_trials(registere
     mine = kmfdq.run(cfg, controller="linear_again", progress=False)
     ref = kmfdq.run(cfg, controller="kmf_linear", progress=False)
     assert mine.metrics["controller"] == "linear_again" and ref.metrics["controller"] == "kmf_linear"
+    assert mine.metrics["provenance"]["xla_flags"] == os.environ.get("XLA_FLAGS", "")
     for k in TRAJECTORY:
         np.testing.assert_array_equal(mine.arrays[k], ref.arrays[k], err_msg=k)
 

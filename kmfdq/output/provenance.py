@@ -91,7 +91,8 @@ def timing():
 
 
 def collect(config_yaml: str, timed: dict, started_after_s: float | None) -> dict:
-    """The provenance block of a metrics.json: versions, commit, devices, config hash and the time split."""
+    """The provenance block of a metrics.json: versions, commit, devices, XLA flags, config hash and the time
+    split."""
     devices = jax.devices()
     return {
         "versions": versions(),
@@ -101,6 +102,7 @@ def collect(config_yaml: str, timed: dict, started_after_s: float | None) -> dic
         "device_kind": devices[0].device_kind,
         "device_count": len(devices),
         "x64": bool(jax.config.jax_enable_x64),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),  # this process's (JAX's backend reads them when it starts)
         "config_sha256": config_hash(config_yaml),
         "time": {"process_age_at_start_s": started_after_s,
                  **{k: timed[k] for k in ("wall_s", "compile_s", "trace_s", "lower_s", "xla_s", "run_s",
