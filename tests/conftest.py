@@ -68,9 +68,9 @@ def record_metric():
 # programs start after both, so they load them from the cache instead of compiling them a second time
 # (test_hosts runs test_compare's kmf_linear programs, so it comes later).
 SLOW_FILES = ("test_events.py", "test_robot.py", "test_examples.py", "test_sweep.py", "test_gravity.py",
-              "test_compare.py", "test_grid.py", "test_model_based.py", "test_hosts.py", "test_regression_edges.py", "test_dq.py",
-              "test_regression.py", "test_controller.py", "test_arm.py", "test_quat.py", "test_checkpoint.py",
-              "test_baselines.py")
+              "test_compare.py", "test_grid.py", "test_model_based.py", "test_hosts.py", "test_regression_edges.py",
+              "test_dq.py", "test_regression.py", "test_controller.py", "test_arm.py", "test_quat.py",
+              "test_checkpoint.py", "test_baselines.py")
 
 
 def pytest_collection_modifyitems(config, items):
