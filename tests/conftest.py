@@ -67,7 +67,7 @@ def record_metric():
 # programs first and test_sweep follows it on the same worker; the other worker's files that run those
 # programs start after both, so they load them from the cache instead of compiling them a second time
 # (test_hosts runs test_compare's kmf_linear programs, so it comes later).
-SLOW_FILES = ("test_events.py", "test_robot.py", "test_examples.py", "test_sweep.py", "test_gravity.py",
+SLOW_FILES = ("test_events.py", "test_robot.py", "test_sweep.py", "test_gravity.py", "test_examples.py",
               "test_compare.py", "test_grid.py", "test_model_based.py", "test_hosts.py", "test_regression_edges.py",
               "test_dq.py", "test_regression.py", "test_controller.py", "test_arm.py", "test_quat.py",
               "test_checkpoint.py", "test_baselines.py")
