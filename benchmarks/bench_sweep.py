@@ -75,8 +75,9 @@ t1 = time.perf_counter()
 width = cfg.run.lanes
 idx = rollout.shard(jnp.tile(jnp.arange(width, dtype=jnp.int32), ndev), ro.mesh)
 lanes = ro.take((arms, targets, carry), idx)
-ro.run_chunk.lower(*lanes).compile()
-ro.put.lower(carry, idx, lanes[2]).compile()
+jitted = lambda f: getattr(f, "jitted", f)  # a stored program's jitted function (kmfdq._runtime.stored)
+jitted(ro.run_chunk).lower(*lanes).compile()
+jitted(ro.put).lower(carry, idx, lanes[2]).compile()
 t2 = time.perf_counter()
 print(json.dumps(dict(setup_s=t1 - t0, chunk_compile_s=t2 - t1, total_s=t2 - t0)))
 """

@@ -8,7 +8,7 @@ XLA_FLAGS it ran with.
 
 ``cpu_codegen``: XLA's newer CPU fusion emitters turned off. With them,
 MJX's steps of the 6- and 7-joint arms run orders of magnitude slower, the paper arm's barely
-(``benchmarks/bench_codegen.py`` measures it; figures in docs/performance.md). Setting the flag yourself
+(``scripts/codegen.py`` measures it; figures in docs/performance.md). Setting the flag yourself
 (``--xla_cpu_use_fusion_emitters=true`` in XLA_FLAGS) wins.
 
 ``--host-devices N``: split a CPU host into N XLA devices; by default one fewer than the cores (at

@@ -1,6 +1,6 @@
 """XLA CPU code-generation flags: one MJX primitive per arm preset, in child processes.
 
-    python benchmarks/bench_codegen.py [--presets paper3,planar2,ur5e,panda] [--variants emitters,cheap-llvm]
+    python scripts/codegen.py [--presets paper3,planar2,ur5e,panda] [--variants emitters,cheap-llvm]
         [--rounds 2] [--out runs/bench_codegen.json]
 
 XLA reads its flags once, when JAX starts, so each variant runs in its own child process with its
