@@ -14,6 +14,7 @@ from kmfdq import config
 from kmfdq.config import ProgramKey
 from kmfdq.controllers import registry
 from kmfdq.errors import ConfigError
+from kmfdq.harness import family
 from support import SMALL, TRAJECTORY
 
 
@@ -47,7 +48,8 @@ def test_unknown_and_taken_names_are_refused(registered):
         kmfdq.register_controller("not a name", registry.get("kmf_linear").factory)
     first = registered("mine_twice", registry.get("kmf_linear").factory)
     again = registered("mine_twice", registry.get("broyden").factory, replace=True)
-    assert registry.get("mine_twice") is again and again is not first
+    assert registry.get("mine_twice") is again and again != first  # (the factory tells them apart)
+    assert not again.builtin and registry.get("broyden").builtin
 
 
 def test_a_comparison_lists_registered_controllers_by_name(registered):
@@ -68,6 +70,9 @@ def test_a_registered_controller_runs_by_name_with_its_factorys_trials(registere
     assert mine.metrics["provenance"]["xla_flags"] == os.environ.get("XLA_FLAGS", "")
     for k in TRAJECTORY:
         np.testing.assert_array_equal(mine.arrays[k], ref.arrays[k], err_msg=k)
+    # a user's factory is outside kmfdq's source hash: its programs are traced afresh, never stored
+    assert family.family(registry.get("linear_again"), cfg).ident is None
+    assert family.family(registry.get("kmf_linear"), cfg).ident is not None
 
 
 def test_one_program_key_for_studies_that_share_programs():

@@ -20,19 +20,6 @@ HOST_DEVICES_HELP = ("XLA CPU devices to split the trials over (default: one few
                      "read at start-up)")
 
 
-def study_parser(doc: str, config: str, name: str, kind: str = "output directory",
-                 host_devices: bool = True) -> argparse.ArgumentParser:
-    """A study CLI's parser: ``--config`` (default ``config``), ``--out`` (default ``runs/<name>-<timestamp>``),
-    ``--overwrite`` and, unless told not to, ``--host-devices`` (read by ``host_devices.apply`` at start-up)."""
-    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--config", default=config, help=f"YAML {name} config")
-    ap.add_argument("--out", default=None, help=f"{kind} (default: runs/{name}-<timestamp>)")
-    ap.add_argument("--overwrite", action="store_true", help=f"replace an existing {kind}")
-    if host_devices:
-        ap.add_argument("--host-devices", type=int, default=None, help=HOST_DEVICES_HELP)
-    return ap
-
-
 def bench_parser(doc: str, config: str, reps: int) -> argparse.ArgumentParser:
     """A benchmark's parser: ``--config``, ``--reps`` (timed runs, best kept), ``--out`` (a JSON file) and
     ``--host-devices``."""

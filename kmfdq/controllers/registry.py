@@ -49,12 +49,15 @@ class Settings:
 
 @dataclasses.dataclass(frozen=True)
 class Registered:
-    """A registered controller: its name, its factory and whether it knows the arm."""
+    """A registered controller: its name, its factory, whether it knows the arm, and whether it is one of
+    kmfdq's own (whose code the stored programs' source hash covers, so its programs may be kept on disk;
+    a user's factory is traced afresh in each process)."""
 
     name: str
-    factory: Callable[[Settings], "Controller"] = dataclasses.field(compare=False)
+    factory: Callable[[Settings], "Controller"] = dataclasses.field(repr=False)
     knows_arm: bool = False
     about: str = ""
+    builtin: bool = False
 
     def build(self, cfg: Any) -> "Controller":
         """The controller with the settings of a study config (or of :class:`Settings`), as constants."""
@@ -67,12 +70,15 @@ _REGISTRY: dict[str, Registered] = {}
 def register_controller(name: str, factory: Callable[[Settings], "Controller"], *, knows_arm: bool = False,
                         about: str = "", replace: bool = False) -> Registered:
     """Registers ``factory`` under ``name``; a name already taken is an error unless ``replace``."""
-    if not isinstance(name, str) or not name.isidentifier():
-        raise ValueError(f"a controller name is an identifier, got {name!r}")
-    if name in _REGISTRY and not replace:
-        raise ValueError(f"controller {name!r} is registered already (replace=True to replace it)")
-    spec = Registered(name, factory, knows_arm, about)
-    _REGISTRY[name] = spec
+    return _register(Registered(name, factory, knows_arm, about), replace)
+
+
+def _register(spec: Registered, replace: bool = False) -> Registered:
+    if not isinstance(spec.name, str) or not spec.name.isidentifier():
+        raise ValueError(f"a controller name is an identifier, got {spec.name!r}")
+    if spec.name in _REGISTRY and not replace:
+        raise ValueError(f"controller {spec.name!r} is registered already (replace=True to replace it)")
+    _REGISTRY[spec.name] = spec
     return spec
 
 
@@ -131,11 +137,14 @@ def _model_based(s: Settings):
 DEFAULT = "kmfdq"
 """The controller a study runs when none is named."""
 
-register_controller("kmfdq", _kmfdq, about="KMF-DQ: k nearest displacements, DQLC/DQreg (the paper's method)")
-register_controller("broyden", _broyden, about="a global Jacobian from exploration, Broyden's secant updates")
-register_controller("kmf_linear", _kmf_linear, about="KMF-DQ with a least-squares local model (ablation)")
-register_controller("model_based", _model_based, knows_arm=True,
-                    about="IK and inverse dynamics on the nominal arm (the declared exception)")
+_register(Registered("kmfdq", _kmfdq, about="KMF-DQ: k nearest displacements, DQLC/DQreg (the paper's method)",
+                     builtin=True))
+_register(Registered("broyden", _broyden, about="a global Jacobian from exploration, Broyden's secant updates",
+                     builtin=True))
+_register(Registered("kmf_linear", _kmf_linear, about="KMF-DQ with a least-squares local model (ablation)",
+                     builtin=True))
+_register(Registered("model_based", _model_based, knows_arm=True,
+                     about="IK and inverse dynamics on the nominal arm (the declared exception)", builtin=True))
 
 BUILTIN = names()
 """The built-in controllers' names (a comparison's default list)."""

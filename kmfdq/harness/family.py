@@ -28,7 +28,8 @@ def _family(spec: Registered, key: ProgramKey) -> Family:
     def make(values: dict) -> Controller:
         return spec.factory(overrides.replace(key.settings, values))
 
-    return Family(make, _knobs(), key.text())
+    # kmfdq's own controllers name their programs (kept on disk under the key); a user's are traced afresh
+    return Family(make, _knobs(), key.text() if spec.builtin else None)
 
 
 def knobs(fam: Family, cfg) -> dict:

@@ -32,6 +32,8 @@ def start(cfg: SweepConfig, controller: Registered) -> set[str]:
     """Starts loading the stored programs a study of the registered ``controller`` on ``cfg`` ran last
     (``stored.prefetch``, under the study's ``ProgramKey.text()``); nothing for a store that is off or
     programs never stored. Returns the names of those loading or loaded."""
+    if not controller.builtin:  # a user's controller's programs are not kept on disk
+        return set()
     at = ProgramKey.of(cfg, controller).text()
     unused = {"take_into"} if cfg.trials.n <= cfg.run.lanes else set()  # the trials fit one block (sweep.run)
     return {name for name in STUDY_PROGRAMS if name not in unused and stored.prefetch(name, at)}

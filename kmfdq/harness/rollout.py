@@ -4,7 +4,7 @@ One step, as data flows: ``decide`` on the pose seen → the primitive on the tr
 events leave it (``kmfdq.sim.events``) → ``observe`` → the camera (``kmfdq.sim.camera``) → ``record``. The
 harness keeps its own bookkeeping (:class:`Stats`) beside the controller's state, which it passes
 through without looking inside; what it needs to know comes back as a
-:class:`~kmfdq.controllers.kmf_dq.Decision`. Joint angles appear only in the trace (for figures).
+:class:`~kmfdq.controllers.contract.Decision`. Joint angles appear only in the trace (for figures).
 """
 
 from __future__ import annotations

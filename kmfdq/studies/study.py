@@ -71,7 +71,7 @@ def run(cfg_or_path: Any, controller: str | Registered | Controller | None = Non
     xla_flags.apply_if_unstarted()
     if isinstance(cfg_or_path, (dict, str, Path)):
         cfg_or_path = _mapping(cfg_or_path)  # a file is read once
-        if "grid" in cfg_or_path:
+        if isinstance(cfg_or_path, dict) and "grid" in cfg_or_path:
             from kmfdq.studies import grids
 
             if resume:
