@@ -83,14 +83,15 @@ def _config(ap: argparse.ArgumentParser, args) -> str:
 
 
 def _mapping(args):
-    """The config file with ``--set`` overrides, and the --set axes (each validated before any JAX work)."""
+    """(the config file's mapping, it with the ``--set`` overrides, the ``--set`` axes), each validated
+    before any JAX work."""
     from kmfdq.config import overrides, read
     from kmfdq.errors import check
 
-    data = read(args.config)
-    check(isinstance(data, dict), "config", "a mapping at the top level")
+    raw = read(args.config)
+    check(isinstance(raw, dict), "config", "a mapping at the top level")
     values, axes = overrides.parse_sets(args.set)
-    return overrides.with_overrides(data, values), values, axes
+    return raw, overrides.with_overrides(raw, values), axes
 
 
 def cmd_run(args) -> dict:
@@ -104,10 +105,9 @@ def cmd_run(args) -> dict:
     group = (args.coordinator, args.num_processes, args.process_id)
     if any(v is not None for v in group) and None in group:
         raise UsageError("--coordinator, --num-processes and --process-id go together")
-    data, _, axes = _mapping(args)
+    raw, data, axes = _mapping(args)
     spec = registry.get(args.controller)
     if "grid" in data or axes:  # every cell validated before any JAX work (grids.grid)
-        from kmfdq.config import read
         from kmfdq.studies import grids
 
         if args.resume:
@@ -115,7 +115,7 @@ def cmd_run(args) -> dict:
         check(args.coordinator is None, "--coordinator", "one study (a grid runs its cells in one process)")
         compile_cache.enable()
         out = Path(args.out or rundir.default("grid"))
-        runs = grids.grid(read(args.config), args.set, spec, out=out, overwrite=args.overwrite)
+        runs = grids.grid(raw, args.set, spec, out=out, overwrite=args.overwrite)
         print((out / "grid.md").read_text(), end="")
         print(f"{len(runs)} cells; output: {out}")
         return json.loads((out / "grid.json").read_text())
@@ -154,7 +154,7 @@ def _comparison(args, kind: str) -> dict:
     from kmfdq.output import report, rundir
     from kmfdq.studies import comparison
 
-    data, _, axes = _mapping(args)
+    _, data, axes = _mapping(args)
     check(not axes, "--set", f"one value per setting ({PROG} {args.command} runs no grid)")
     cls = CompareConfig if kind == "compare" else AdaptationConfig
     cfg = from_dict(cls, data)  # validated before any JAX work
@@ -176,9 +176,13 @@ def _comparison(args, kind: str) -> dict:
 
 
 def cmd_polygon(args) -> dict:
+    from kmfdq._runtime import compile_cache
+    from kmfdq.output import rundir
     from kmfdq.studies import polygon
 
-    r = polygon.study(args.config, args.controller, out=args.out or _default("polygon"), overwrite=args.overwrite)
+    compile_cache.enable()
+    r = polygon.study(args.config, args.controller, out=args.out or rundir.default("polygon"),
+                      overwrite=args.overwrite)
     m = r.metrics
     print(f"{'target':>6} {'reached':>7} {'steps':>5} {'control':>7} {'pos err mm':>10} {'ori err deg':>11}")
     for t in m["targets"]:
@@ -186,12 +190,6 @@ def cmd_polygon(args) -> dict:
               f"{t['pos_err_mm']:>10.3f} {t['ori_err_deg']:>11.4f}")
     print(f"run directory: {r.path}")
     return m
-
-
-def _default(name: str) -> Path:
-    from kmfdq.output import rundir
-
-    return rundir.default(name)
 
 
 COMMANDS = {"run": cmd_run, "compare": lambda a: _comparison(a, "compare"),

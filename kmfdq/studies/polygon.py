@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from kmfdq.algebra import dq, quat
-from kmfdq._runtime import compile_cache, xla_flags
+from kmfdq._runtime import xla_flags
 from kmfdq.config import PolygonConfig
 from kmfdq.config.keys import ProgramKey
 from kmfdq.controllers import registry
@@ -98,7 +98,6 @@ def study(cfg_or_path: Any, controller: "str | Registered | None" = None, out: s
     xla_flags.apply_if_unstarted()
     cfg = load(cfg_or_path, PolygonConfig)
     path = rundir.create(out, "polygon", overwrite) if out is not None else None
-    compile_cache.enable()
     r = run(cfg, controller)
     m, a = metrics(r), arrays(r)
     if path is not None:
