@@ -197,7 +197,8 @@ def settle(params, prim, batch, key):
         corners_p99=float(np.percentile(speed_c, 99)),
     )
     print(
-        f"residual max|qvel| after the {prim.brake:g} s brake at {prim.brake_damping:g} N m s/rad: random "
+        f"residual max|qvel| after the {prim.brake:g} s brake (max({prim.brake_damping:g} N m s/rad, "
+        f"{prim.brake_rate:g}/s·M_jj)): random "
         f"max {out['random_max']:.4f} (p50 {out['random_p50']:.1e}, p99 {out['random_p99']:.4f}), "
         f"±limit corners max {out['corners_max']:.4f} rad/s  (B={batch} each)",
         flush=True,
@@ -217,7 +218,7 @@ def native_trajectory(params, prim, q0, tau, every):
     normal = m.dof_damping.copy()
     pos, rot = [d.site_xpos[0].copy()], [d.site_xmat[0].reshape(3, 3).copy()]
     for k, (f, b) in enumerate(zip(factor, braking), start=1):
-        m.dof_damping[:] = prim.brake_damping if b else normal
+        m.dof_damping[:] = np.maximum(prim.brake_damping, prim.brake_rate * d.qM[m.dof_Madr]) if b else normal
         d.ctrl[:] = f * tau
         mujoco.mj_step(m, d)
         if k % stride == 0:

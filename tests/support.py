@@ -80,7 +80,8 @@ def native_rollout(params, qpos, tau, prim):
     tau = np.clip(tau, -np.asarray(params.torque_limit), np.asarray(params.torque_limit))
     normal = m.dof_damping.copy()
     for f, b in zip(factor, braking):
-        m.dof_damping[:] = prim.brake_damping if b else normal
+        # the brake of primitives.execute: each joint at max(floor, rate·M_jj) of the state d holds
+        m.dof_damping[:] = np.maximum(prim.brake_damping, prim.brake_rate * d.qM[m.dof_Madr]) if b else normal
         d.ctrl[:] = f * tau
         mujoco.mj_step(m, d)
     m.dof_damping[:] = normal

@@ -2,9 +2,11 @@
 
 A primitive is a torque magnitude per joint, tau (n_joints,).  ``execute`` applies the square
 wave of eq. 18 from rest for ``Primitive.duration`` seconds and then lets the arm settle for
-``Primitive.brake`` seconds with zero torque and the joint damping raised to
-``Primitive.brake_damping``.  The brake needs no joint sensing: it is a passive damper
-switched on for a fixed time.  One ``lax.scan`` runs both phases.
+``Primitive.brake`` seconds with zero torque and each joint's damping raised to what that joint
+carries, ``max(brake_damping, brake_rate·M_jj(q))`` with M the joint-space inertia: a joint's speed
+decays at about ``brake_rate`` per second on a 0.5 kg link and on an industrial shoulder alike, so
+eq. 18's settling means the same on every arm (the simulator's inertia; no controller reads it). The
+brake is a passive damper switched on for a fixed time.  One ``lax.scan`` runs both phases.
 
 Under gravity a controller may add an :class:`Actuation`: a holding torque kept through the whole
 primitive; ``look`` then leaves the braked arm at that hold (plus a probe's offset) a while longer, so
@@ -94,10 +96,11 @@ def execute(model: mjx.Model, data: mjx.Data, tau, prim: Primitive, dt: float,
     lo, hi = model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1]
     tau = jnp.clip(jnp.asarray(tau, data.ctrl.dtype), lo, hi)
     normal = model.dof_damping
-    braked = jnp.full_like(normal, prim.brake_damping if brake_damping is None else brake_damping)
+    floor = jnp.full_like(normal, prim.brake_damping if brake_damping is None else brake_damping)
 
     def step(d, x):
         f, brake = x
+        braked = jnp.maximum(floor, prim.brake_rate * jnp.diagonal(d.M).astype(floor.dtype))  # M at d's state
         m = model.replace(dof_damping=jnp.where(brake, braked, normal))
         ctrl = f * tau if act is None else jnp.clip(act.hold + f * tau, lo, hi)
         d = d.replace(ctrl=ctrl.astype(d.ctrl.dtype))

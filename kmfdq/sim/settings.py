@@ -13,18 +13,22 @@ from kmfdq.settings import traced
 @dataclasses.dataclass(frozen=True)
 class Primitive:
     """The square-wave actuation primitive (eq. 18) and the settling brake after it; hashable, a jit
-    static argument of ``primitives.execute``. ``look``: the seconds of each braked look phase that
-    follows the brake for a controller that watches the arm settle (``holding: learned``)."""
+    static argument of ``primitives.execute``. The brake damps joint j by
+    ``max(brake_damping, brake_rate·M_jj)`` (M_jj: the inertia it carries, armature included), so that
+    the arm is at rest when it is observed. ``look``: the seconds of each look phase that follows the
+    brake for a controller that watches the arm creep (``holding: learned``), at ``brake_damping``."""
 
     duration: float = 0.3
     brake: float = 0.1
     brake_damping: float = traced(50.0, physics=True)
+    brake_rate: float = 300.0
     look: float = 0.1
 
     def __post_init__(self):
         for name, zero_ok, what in (("duration", False, "a square-wave duration > 0 s"),
                                     ("brake", True, "a brake time ≥ 0 s"),
                                     ("brake_damping", True, "a brake damping ≥ 0 N·m·s/rad"),
+                                    ("brake_rate", True, "a brake rate ≥ 0 per s (damping per kg·m²)"),
                                     ("look", False, "a look phase > 0 s")):
             v = getattr(self, name)
             _check(finite(v) and (v > 0 or (zero_ok and v == 0)), name, f"{what}, got {v!r}")
