@@ -31,3 +31,8 @@ def check(cond: bool, key: str, expected: str) -> None:
     """Raise ``ConfigError("key: expected ...")`` unless ``cond``."""
     if not cond:
         raise ConfigError(f"{key}: expected {expected}")
+
+
+class Notice(UserWarning):
+    """Something the library changed in what the user gave it and says so in one line (a warning the
+    command line prints as ``kmfdq: warning: ...``), e.g. a model file's servos replaced by torque motors."""

@@ -63,8 +63,10 @@ class ProgramKey:
         reset = {k: get(default, k) for k in keys if not k.startswith("arm.")}
         arm_keys = [k for k in keys if k.startswith("arm.")]
         if arm_keys:
-            try:  # the preset's own numbers; an arm of one's own (a DH table without a preset) keeps its
-                preset = Arm(preset=cfg.arm.preset, dh=cfg.arm.dh, convention=cfg.arm.convention)
+            try:  # the preset's (or model file's) own numbers; an arm of one's own (a DH table without a
+                # preset) keeps its
+                preset = Arm(preset=cfg.arm.preset, dh=cfg.arm.dh, convention=cfg.arm.convention,
+                             model=cfg.arm.model, site=cfg.arm.site)
                 reset.update({k: get(SweepConfig(arm=preset), k) for k in arm_keys})
             except ConfigError:
                 pass
@@ -81,5 +83,10 @@ class ProgramKey:
         return self.settings.primitive
 
     def text(self) -> str:
-        """The key as text, for the names of stored program files."""
-        return repr(self)
+        """The key as text, for the names of stored program files; an arm from a model file adds a hash of
+        the file, whose content its path does not name."""
+        if self.arm.model is None:
+            return repr(self)
+        from kmfdq.sim import model_file
+
+        return f"{self!r} model sha256 {model_file.digest(self.arm.model)}"

@@ -1,13 +1,14 @@
 """The model-based baseline: inverse kinematics and inverse dynamics on the *nominal* arm.
 
 This controller is **outside the pose-only (model-free) set**: it knows the nominal arm of the
-config (DH table, masses, damping, torque limits; it imports :mod:`kmfdq.sim.mjx_arm` and MuJoCo MJX)
+config (DH table or model file, masses, damping, torque limits; it imports :mod:`kmfdq.sim.mjx_arm` and MuJoCo MJX)
 and is never told a trial's actual arm. Like the others it receives only poses, through the same
 :class:`~kmfdq.controllers.contract.Controller` contract. Each step it
 
 1. estimates the joint angles q̂ of the observed pose by Levenberg–Marquardt (damped
-   Gauss-Newton) on the nominal forward kinematics, the pose error in tangent coordinates
-   (ω/2, t/2) (multi-start in ``init``, later warm-started from its own prediction);
+   Gauss-Newton) on the nominal forward kinematics (the DH table's; an arm from a model file:
+   MJX's kinematics of it), the pose error in tangent coordinates (ω/2, t/2) (multi-start in
+   ``init``, later warm-started from its own prediction);
 2. solves the same IK for the target (multi-start, and warm from the last goal);
 3. sends the square wave that the nominal dynamics predict moves the joints by the wrapped joint
    difference Δq: from rest, M·q̈ + B·q̇ = ±τ gives Δq ≈ (M + B·d/2)⁻¹·τ·d²/4, with M(q̂) the
@@ -141,6 +142,8 @@ def model_based(cfg: ControllerConfig, mb: ModelBasedConfig, nominal: Arm, prim:
     limit, duration = np.asarray(nominal.torque_limit), prim.duration
 
     def fk(q):
+        if nominal.model is not None:  # an arm from a model file: MJX's kinematics of the nominal model
+            return mjx_arm.fk(model, q).astype(q.dtype)
         return mjx_arm.dh_fk(nominal, q)
 
     def effective_inertia(q):

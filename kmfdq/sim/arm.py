@@ -9,6 +9,10 @@ No JAX here: a config loads and fails before any JAX work starts.
 Conventions: ``standard`` DH (Corke; the paper's arm) chains Rz(θ_i)·Tz(d_i)·Tx(a_i)·Rx(α_i),
 ``modified`` DH (Craig; as Franka publishes the Panda) chains Rx(α_i)·Tx(a_i)·Rz(θ_i)·Tz(d_i),
 with θ_i = q_i + offset_i. The end effector is the last DH frame moved by ``tool`` (m, in that frame).
+
+An arm may instead come from a MuJoCo model file (``model``, MJCF or URDF, with ``site`` the end
+effector): its fields left out are then the file's, read by ``kmfdq.sim.model_file`` (MuJoCo, not JAX),
+and it has no DH table (``dh``, ``convention`` and ``preset`` are null); ``tool`` is in the site's frame.
 """
 
 from __future__ import annotations
@@ -75,6 +79,17 @@ PRESETS: dict[str, dict] = {
                       (-2.8973, 2.8973), (-1.7628, 1.7628), (-2.8973, 2.8973), (-3.0718, -0.0698),
                       (-2.8973, 2.8973), (-0.0175, 3.7525), (-2.8973, 2.8973))],
                   damping=0.05, armature=0.1, tool=[0.0, 0.0, 0.107]),
+    # KUKA LBR iiwa 14 R820: KUKA's standard DH table (a = 0; d1 = 0.36, d3 = 0.42, d5 = 0.4 and the
+    # flange d7 = 0.126), link masses as in Menagerie's iiwa14 model, KUKA's torque ratings and joint
+    # ranges; armature 0.1 as on the other industrial presets (Menagerie's iiwa14 gives none).
+    "iiwa14": dict(convention="standard",
+                   dh=[DH(0.0, 0.36, -90.0), DH(0.0, 0.0, 90.0), DH(0.0, 0.42, 90.0), DH(0.0, 0.0, -90.0),
+                       DH(0.0, 0.4, -90.0), DH(0.0, 0.0, 90.0), DH(0.0, 0.126, 0.0)],
+                   link_masses=[5.76, 6.35, 3.5, 3.5, 3.5, 1.8, 1.2],
+                   torque_limit=[320.0, 320.0, 176.0, 176.0, 110.0, 40.0, 40.0],
+                   joint_range_deg=[[-170, 170], [-120, 120], [-170, 170], [-120, 120], [-170, 170], [-120, 120],
+                                    [-175, 175]],
+                   damping=0.05, armature=0.1),
 }
 """Named arms; a preset plus overrides is a preset with those fields replaced."""
 for _p in PRESETS.values():
@@ -94,6 +109,8 @@ class Arm:
     preset: str | None = None
     convention: str | None = None
     dh: tuple[DH, ...] | None = None
+    model: str | None = None  # an MJCF or URDF file of a serial hinge chain, in place of preset and dh
+    site: str | None = None  # with model: the site (or body) that is the end effector
     link_masses: tuple[float, ...] | None = traced(None, physics=True)  # kg, one per link
     torque_limit: float | tuple[float, ...] | None = None  # N·m, |τ_j| ≤ limit_j
     joint_range_deg: tuple[tuple[float, ...], ...] | None = None  # [lo, hi] per joint
@@ -112,25 +129,31 @@ class Arm:
     def __post_init__(self):
         set_ = lambda name, v: object.__setattr__(self, name, v)
         given_range = self.joint_range_deg is not None
-        preset = self.preset if self.preset is not None or self.dh is not None else "paper3"
-        check(preset is None or preset in PRESETS, "preset", f"one of {list(PRESETS)}, got {preset!r}")
-        set_("preset", preset)
-        base = {**_DEFAULTS, **(PRESETS[preset] if preset else {})}
-        if self.dh is None:
-            set_("dh", base["dh"])
-        check(isinstance(self.dh, (list, tuple)), "dh", "a list of rows {a, d, alpha_deg, offset_deg}")
-        rows = tuple(_row(r, i) for i, r in enumerate(self.dh))
-        lo, hi = N_JOINTS_RANGE
-        check(lo <= len(rows) <= hi, "dh", f"{lo} to {hi} joint rows, got {len(rows)}")
-        set_("dh", rows)
-        base.setdefault("joint_range_deg", [[-180.0, 180.0]] * len(rows))
+        if self.model is not None:
+            base, n = self._from_model()
+        else:
+            check(self.site is None, "site", "null without arm.model (a DH arm's end effector is its last frame)")
+            preset = self.preset if self.preset is not None or self.dh is not None else "paper3"
+            check(preset is None or preset in PRESETS, "preset", f"one of {list(PRESETS)}, got {preset!r}")
+            set_("preset", preset)
+            base = {**_DEFAULTS, **(PRESETS[preset] if preset else {})}
+            if self.dh is None:
+                set_("dh", base["dh"])
+            check(isinstance(self.dh, (list, tuple)), "dh", "a list of rows {a, d, alpha_deg, offset_deg}")
+            rows = tuple(_row(r, i) for i, r in enumerate(self.dh))
+            lo, hi = N_JOINTS_RANGE
+            check(lo <= len(rows) <= hi, "dh", f"{lo} to {hi} joint rows, got {len(rows)}")
+            set_("dh", rows)
+            n = len(rows)
+            base.setdefault("joint_range_deg", [[-180.0, 180.0]] * n)
         for f in ("convention", "link_masses", "torque_limit", "joint_range_deg", "damping", "friction",
                   "armature", "tool"):
-            if getattr(self, f) is None:
-                check(f in base, f, "a value (there is no preset to take it from)")
+            if getattr(self, f) is None and f in base:
                 set_(f, base[f])
-        check(self.convention in CONVENTIONS, "convention", f"one of {list(CONVENTIONS)}, got {self.convention!r}")
-        n = len(rows)
+            check(getattr(self, f) is not None or f == "convention", f, "a value (there is no preset to take it from)")
+        if self.model is None:
+            check(self.convention in CONVENTIONS, "convention",
+                  f"one of {list(CONVENTIONS)}, got {self.convention!r}")
         set_("link_masses", _per_joint(self.link_masses, n, "link_masses", "masses > 0 kg", lambda v: v > 0,
                                        scalar=False))
         for name, what, ok in (("torque_limit", "limits > 0 N·m", lambda v: v > 0),
@@ -163,10 +186,30 @@ class Arm:
             check(_finite(v) and 0 <= v < 1, name, "a relative spread in [0, 1)")
             set_(name, float(v))
 
+    def _from_model(self) -> tuple[dict, int]:
+        """The fields' values from the model file (``kmfdq.sim.model_file``, which imports MuJoCo, not JAX)."""
+        check(isinstance(self.model, str) and self.model != "", "model", "a path to an MJCF or URDF file")
+        for name in ("preset", "dh", "convention"):
+            check(getattr(self, name) is None, name, "null with arm.model (the model file gives the arm)")
+        check(isinstance(self.site, str) and self.site != "", "site",
+              "the name of the model's site (or body) that is the end effector (required with arm.model)")
+        from kmfdq.sim import model_file
+
+        info = model_file.read(self.model, self.site)
+        base = {k: v for k, v in _DEFAULTS.items() if k != "convention"}
+        base.update(link_masses=info.link_masses, joint_range_deg=info.joint_range_deg,
+                    damping=info.damping, friction=info.friction, armature=info.armature)
+        missing = [why for lim, why in zip(info.torque_limit, info.why) if lim is None]
+        if not missing:
+            base["torque_limit"] = info.torque_limit
+        elif self.torque_limit is None:
+            raise ConfigError(f"model: {missing[0]}; give arm.torque_limit")
+        return base, len(info.joints)
+
     @property
     def n(self) -> int:
         """The number of joints."""
-        return len(self.dh)
+        return len(self.dh) if self.dh is not None else len(self.link_masses)
 
     @property
     def range_rad(self) -> np.ndarray:
@@ -228,6 +271,8 @@ def geometry(arm: Arm) -> dict:
     body's fixed rotation in its parent, ``site_quat`` (4,) / ``tool`` (3,) the end effector's
     rotation and tool offset in body n.
     """
+    if arm.model is not None:
+        raise ValueError(f"{arm.model}: an arm from a model file has no DH geometry")
     a = np.array([r.a for r in arm.dh])
     d = np.array([r.d for r in arm.dh])
     alpha = [math.radians(r.alpha_deg) for r in arm.dh]
@@ -249,6 +294,8 @@ def geometry(arm: Arm) -> dict:
 
 def scaled(arm: Arm, link_scale) -> Arm:
     """The arm with each DH row's lengths a and d multiplied by its factor (n,): a trial's actual arm."""
+    if arm.model is not None:
+        raise ValueError(f"{arm.model}: an arm from a model file has no DH rows to scale")
     rows = tuple(dataclasses.replace(r, a=r.a * float(s), d=r.d * float(s)) for r, s in zip(arm.dh, link_scale))
     return dataclasses.replace(arm, dh=rows)
 
@@ -263,6 +310,10 @@ def link_fields(arm: Arm, link_scale, link_masses, xp=np) -> dict:
     effector), its centre of mass at the middle, its principal x axis along it; a shorter link than
 its diameter (modified DH puts some joints at one point) weighs in as that short a cylinder.
     """
+    if arm.model is not None:  # a model file's arm: its own bodies, scaled (``kmfdq.sim.model_file``)
+        from kmfdq.sim import model_file
+
+        return model_file.link_fields(model_file.chain(arm), link_scale, link_masses, xp)
     g = geometry(arm)
     scale = xp.asarray(link_scale)
     masses = xp.asarray(link_masses)

@@ -17,6 +17,7 @@ from kmfdq.sim.engine import mjx, mujoco
 import numpy as np
 
 from kmfdq.algebra import dq, quat
+from kmfdq.sim import model_file
 from kmfdq.sim.arm import LINK_RADIUS, Arm, geometry, link_fields
 
 __all__ = [
@@ -50,8 +51,11 @@ def mjcf(arm: Arm = Arm()) -> str:
     """MJCF of the arm: hinge joints with torque motors, explicit-inertia links, an "ee" site at the end effector.
 
     Contacts are off (the links are drawn, not collided). Joint limits and frictionloss are on only
-    where the arm asks for them, so an arm without them steps without constraint rows.
+    where the arm asks for them, so an arm without them steps without constraint rows. An arm from a
+    model file has none (its file is its MJCF): :func:`build` compiles it (``model_file.compiled``).
     """
+    if arm.model is not None:
+        raise ValueError(f"{arm.model}: an arm from a model file is compiled from it (mjx_arm.build), not generated")
     n = arm.n
     g = geometry(arm)
     f = link_fields(arm, np.ones(n), np.asarray(arm.link_masses, np.float64))
@@ -117,8 +121,9 @@ def _cast_floats(tree, dtype):
 
 
 def build(arm: Arm = Arm(), dtype=None) -> tuple[mujoco.MjModel, mjx.Model]:
-    """Compiles mjcf(arm) with MuJoCo and puts it on MJX, floats cast to dtype (default: JAX's float, float32)."""
-    mj_model = mujoco.MjModel.from_xml_string(mjcf(arm))
+    """Compiles mjcf(arm) (an arm from a model file: the file, ``model_file.compiled``) with MuJoCo and puts
+    it on MJX, floats cast to dtype (default: JAX's float, float32)."""
+    mj_model = model_file.compiled(arm) if arm.model is not None else mujoco.MjModel.from_xml_string(mjcf(arm))
     dtype = jax.dtypes.canonicalize_dtype(jnp.float64 if dtype is None else dtype)
     # on this process's first device: MJX's default is the group's first, another process's under jax.distributed
     mjx_model = _cast_floats(mjx.put_model(mj_model, device=jax.local_devices()[0]), dtype)
@@ -184,8 +189,17 @@ def instance(model: mjx.Model, arm: Arm, link_scale, link_masses, change: Change
     fields = link_fields(arm, jnp.asarray(link_scale, dtype) * change.link_scale,
                          jnp.asarray(link_masses, dtype) * change.mass_scale, xp=jnp)
     half = 0.5 * jnp.asarray(change.joint_offset, dtype)
-    rz = jnp.stack([jnp.cos(half), jnp.zeros_like(half), jnp.zeros_like(half), jnp.sin(half)], axis=-1)
-    body_quat = model.body_quat.at[1:].set(quat.mul(model.body_quat[1:], rz))
+    if arm.model is None:  # body i carries joint i about its z axis, at its origin
+        rz = jnp.stack([jnp.cos(half), jnp.zeros_like(half), jnp.zeros_like(half), jnp.sin(half)], axis=-1)
+        body_quat = model.body_quat.at[1:].set(quat.mul(model.body_quat[1:], rz))
+    else:  # a model file's joint: about its axis through its anchor, both in its body
+        c = model_file.chain(arm)
+        axis, anchor, bodies = jnp.asarray(c.joint_axis, dtype), jnp.asarray(c.joint_pos, dtype), c.joint_body
+        turn = jnp.concatenate([jnp.cos(half)[:, None], jnp.sin(half)[:, None] * axis], axis=-1)
+        q0 = model.body_quat[bodies]
+        shift = quat.rotate(q0, anchor - quat.rotate(turn, anchor))
+        fields["body_pos"] = fields["body_pos"].at[..., bodies, :].add(shift)
+        body_quat = model.body_quat.at[bodies].set(quat.mul(q0, turn))
     site_quat = model.site_quat[0]
     site_pos = fields.pop("site_pos")[0] + quat.rotate(site_quat, jnp.asarray(change.tool, dtype))
     return model.replace(**{k: v.astype(getattr(model, k).dtype) for k, v in fields.items()},
