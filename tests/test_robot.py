@@ -96,6 +96,9 @@ def test_presets_are_the_published_arms():
     np.testing.assert_allclose(zero["panda"], [0.088, 0, 0.926], atol=1e-12)
     assert ARMS["ur5e"].torque_limit == (150, 150, 150, 28, 28, 28)
     assert ARMS["panda"].torque_limit == (87, 87, 87, 87, 12, 12, 12)
+    # iiwa 14 at zero, upright: z = d1 + d3 + d5 + d7 (flange) = 0.36 + 0.42 + 0.4 + 0.126
+    np.testing.assert_allclose(zero["iiwa14"], [0, 0, 1.306], atol=1e-12)
+    assert ARMS["iiwa14"].torque_limit == (320, 320, 176, 176, 110, 40, 40)
 
 
 def _one_primitive(a: arm.Arm, seed: int):

@@ -197,15 +197,17 @@ COMMANDS = {"run": cmd_run, "compare": lambda a: _comparison(a, "compare"),
 
 
 def _one_line_warnings() -> None:
-    """Renamed config keys warn in one line, as the errors are reported."""
+    """Renamed config keys and the library's notices (``kmfdq.errors.Notice``: a model file's servos
+    replaced, its missing meshes left out) warn in one line, as the errors are reported."""
     from kmfdq.config.loader import KeyRenamed
+    from kmfdq.errors import Notice
 
     previous = warnings.showwarning
     if getattr(previous, "one_line", False):
         return
 
     def show(message, category, filename, lineno, file=None, line=None):
-        if issubclass(category, KeyRenamed):
+        if issubclass(category, (KeyRenamed, Notice)):
             print(f"{PROG}: warning: {message}", file=sys.stderr)
         else:
             previous(message, category, filename, lineno, file, line)

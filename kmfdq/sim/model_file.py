@@ -174,6 +174,14 @@ def _read(stamp: tuple, site: str) -> tuple[Info, object]:
     name = lambda obj, i: mujoco.mj_id2name(m, obj, i) or f"#{i}"  # noqa: E731
     jnt_name = lambda j: name(mujoco.mjtObj.mjOBJ_JOINT, j)  # noqa: E731
     body_name = lambda b: name(mujoco.mjtObj.mjOBJ_BODY, b)  # noqa: E731
+
+    def act_name(a: int) -> str:
+        own = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, a)
+        if own:
+            return repr(own)
+        on = int(m.actuator_trnid[a, 0])
+        return f"#{a}" + (f" (on {jnt_name(on)!r})" if int(m.actuator_trntype[a]) == int(mujoco.mjtTrn.mjTRN_JOINT)
+                          and 0 <= on < m.njnt else "")
     kinds = {int(mujoco.mjtJoint.mjJNT_FREE): "free", int(mujoco.mjtJoint.mjJNT_BALL): "ball",
              int(mujoco.mjtJoint.mjJNT_SLIDE): "slide"}
     for j in range(m.njnt):
@@ -225,20 +233,20 @@ def _read(stamp: tuple, site: str) -> tuple[Info, object]:
                      and int(m.actuator_biastype[a]) == int(mujoco.mjtBias.mjBIAS_NONE)
                      and int(m.actuator_dyntype[a]) == int(mujoco.mjtDyn.mjDYN_NONE))
             if not motor:
-                servos.append(name(mujoco.mjtObj.mjOBJ_ACTUATOR, a))
+                servos.append(act_name(a))
             gear = abs(float(m.actuator_gear[a, 0]))
             if lim is None and m.actuator_forcelimited[a]:
                 lim = gear * _symmetric(m.actuator_forcerange[a])
             elif lim is None and motor and m.actuator_ctrllimited[a]:
                 lim = gear * abs(float(m.actuator_gainprm[a, 0])) * _symmetric(m.actuator_ctrlrange[a])
             if lim is None and acts:
-                reason = (f"joint {jnt_name(j)!r}: its actuator {name(mujoco.mjtObj.mjOBJ_ACTUATOR, a)!r} has no "
+                reason = (f"joint {jnt_name(j)!r}: its actuator {act_name(a)} has no "
                           "force range (forcerange) to take a torque limit from")
         if lim is not None and not lim > 0:
             lim, reason = None, f"joint {jnt_name(j)!r}: its force range does not include 0 on both sides"
         limits.append(lim)
         why.append(reason)
-    others = [name(mujoco.mjtObj.mjOBJ_ACTUATOR, a) for a in range(m.nu)
+    others = [act_name(a) for a in range(m.nu)
               if not (int(m.actuator_trntype[a]) == int(mujoco.mjtTrn.mjTRN_JOINT) and m.actuator_trnid[a, 0] < n)]
     if servos:
         notices = notices + (f"actuators {', '.join(servos)} of {path} are not torque motors: replaced by torque "
