@@ -1,6 +1,7 @@
 """The CLIs' answer to a user's mistake: one line on stderr naming the problem, exit status 2, no traceback."""
 
 import errno
+import json
 import os
 import subprocess
 import sys
@@ -206,3 +207,45 @@ def test_a_study_after_jax_started_leaves_the_flags_alone():
     clean = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "KMFDQ_XLA_FLAGS")}
     p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120, env=clean)
     assert p.returncode == 0 and p.stdout.split() == ["False", "''"], p.stderr
+
+
+@pytest.fixture
+def no_flags(monkeypatch):
+    """XLA_FLAGS empty, the once-per-process note forgotten."""
+    from kmfdq._runtime import xla_flags
+
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    xla_flags._note.cache_clear()
+    yield xla_flags
+    xla_flags._note.cache_clear()
+
+
+def test_a_flag_this_jaxlib_does_not_know_is_not_set_and_said_in_one_line(no_flags, monkeypatch, capsys):
+    xla_flags = no_flags
+    monkeypatch.setattr(xla_flags, "known", lambda flags=xla_flags.KMFDQ_FLAGS, cache=None:
+                        {f: f != xla_flags.CODEGEN_FLAG for f in flags})
+    xla_flags.cpu_codegen()
+    xla_flags.cpu_codegen()  # said once per process
+    assert os.environ.get("XLA_FLAGS", "") == ""
+    assert capsys.readouterr().err == ("kmfdq: note: this jaxlib does not know --xla_cpu_use_fusion_emitters; "
+                                       "not set\n")
+    xla_flags._add_flag(xla_flags.FLAG, 3)  # a flag it knows is set
+    assert os.environ["XLA_FLAGS"] == "--xla_force_host_platform_device_count=3"
+    assert xla_flags.unknown() == [xla_flags.CODEGEN_FLAG] and capsys.readouterr().err == ""
+
+
+def test_the_flag_check_reads_jaxlib_without_starting_it_and_caches_its_answer(no_flags, tmp_path, monkeypatch):
+    xla_flags = no_flags
+    cache = tmp_path / "flags.json"
+    # The installed jaxlib knows the flags kmfdq sets (else this suite's processes would abort)
+    assert xla_flags.known(cache=cache) == {xla_flags.CODEGEN_FLAG: True, xla_flags.FLAG: True}
+    assert xla_flags.known(("--xla_no_such_flag_kmfdq",), cache=None) == {"--xla_no_such_flag_kmfdq": False}
+    # A registered flag is a C string; a removed one only a reserved name in the protobuf descriptor.
+    lib = tmp_path / "libjax_common.so"
+    lib.write_bytes(b"\x7fELF\0xla_cpu_use_fusion_emitters\0Dump LLVM IR.\0"
+                    b"R\x1cxla_force_host_platform_device_countR\x05other\0")
+    monkeypatch.setattr(xla_flags, "libraries", lambda: [lib])
+    assert xla_flags.known(cache=cache) == {xla_flags.CODEGEN_FLAG: True, xla_flags.FLAG: False}
+    monkeypatch.setattr(xla_flags, "_scan", lambda *a: pytest.fail("scanned again"))
+    assert xla_flags.known(cache=cache) == {xla_flags.CODEGEN_FLAG: True, xla_flags.FLAG: False}
+    assert len(json.loads(cache.read_text())) == 2  # the real jaxlib's answer and the fake's, each by its key

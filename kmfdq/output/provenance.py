@@ -22,6 +22,7 @@ from pathlib import Path
 import jax
 import jax.monitoring
 
+from kmfdq._runtime import xla_flags
 from kmfdq._runtime.versions import PACKAGES, versions  # noqa: F401  (part of this module's surface)
 
 __all__ = ["collect", "timing", "versions", "git_commit", "config_hash", "process_age_s"]
@@ -91,8 +92,8 @@ def timing():
 
 
 def collect(config_yaml: str, timed: dict, started_after_s: float | None) -> dict:
-    """The provenance block of a metrics.json: versions, commit, devices, XLA flags, config hash and the time
-    split."""
+    """The provenance block of a metrics.json: versions, commit, devices, XLA flags (and those of kmfdq's that
+    this jaxlib does not know, left out), config hash and the time split."""
     devices = jax.devices()
     return {
         "versions": versions(),
@@ -103,6 +104,7 @@ def collect(config_yaml: str, timed: dict, started_after_s: float | None) -> dic
         "device_count": len(devices),
         "x64": bool(jax.config.jax_enable_x64),
         "xla_flags": os.environ.get("XLA_FLAGS", ""),  # this process's (JAX's backend reads them when it starts)
+        "xla_flags_unknown": xla_flags.unknown(),  # kmfdq's flags this jaxlib does not know: never set
         "config_sha256": config_hash(config_yaml),
         "time": {"process_age_at_start_s": started_after_s,
                  **{k: timed[k] for k in ("wall_s", "compile_s", "trace_s", "lower_s", "xla_s", "run_s",
