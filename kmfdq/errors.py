@@ -1,4 +1,4 @@
-"""The errors a user's input raises: a bad config, config file or run directory.
+"""The errors a user's input raises: a bad config, config file or run directory, a study too large for the machine.
 
 Each is a ``UsageError``, which the CLIs report as one line naming the problem, with exit status 2
 (``kmfdq.cli.common``); library callers catch the specific type.
@@ -20,6 +20,11 @@ class ConfigError(UsageError, ValueError):
 
 class RunDirError(UsageError, OSError):
     """A run directory cannot be used: it exists and is not empty, it is a file, or it cannot be written."""
+
+
+class ResourceError(UsageError, MemoryError):
+    """A study needs more of the machine than there is (its memory): the message says what it would need and what
+    there is."""
 
 
 def finite(x) -> bool:

@@ -249,3 +249,31 @@ def test_the_flag_check_reads_jaxlib_without_starting_it_and_caches_its_answer(n
     monkeypatch.setattr(xla_flags, "_scan", lambda *a: pytest.fail("scanned again"))
     assert xla_flags.known(cache=cache) == {xla_flags.CODEGEN_FLAG: True, xla_flags.FLAG: False}
     assert len(json.loads(cache.read_text())) == 2  # the real jaxlib's answer and the fake's, each by its key
+
+
+def test_a_study_larger_than_the_memory_stops_at_once_in_one_line(good, tmp_path, monkeypatch, capsys):
+    from kmfdq._runtime import memory
+
+    monkeypatch.setattr(memory, "available", lambda: 3 << 30)
+    for main, argv in ((robustness, ["--set", "trials.n=100000"]), (compare, ["--set", "trials.n=100000"]),
+                       (robustness, ["--set", "trials.n=50000,60000"])):  # the last a grid
+        err = fails(main.main, ["--config", str(good), "--out", str(tmp_path / "never"), *argv], capsys)
+        assert "trials would need about" in err and "and 3 GiB is available" in err, err
+        assert not (tmp_path / "never").exists()
+
+
+def test_the_memory_estimate_grows_with_trials_and_budget_and_lets_10000_trials_run():
+    from kmfdq import config
+    from kmfdq.controllers import registry
+    from kmfdq.harness import sweep
+
+    spec = registry.resolve(None)
+
+    def need(n, budget, **controller):
+        cfg = config.from_dict(config.SweepConfig, {"trials": {"n": n, "budget": budget}, "controller": controller})
+        return sweep.memory_needed([cfg], [spec.build(cfg)])
+
+    assert need(100, 5) < need(1000, 5) < need(1000, 50) < need(1000, 50, memory=512)
+    per_trial = need(2000, 5) - need(1000, 5)
+    assert 40e3 * 1000 < per_trial < 200e3 * 1000  # peak RSS grew by about 40 kB a trial (docs/performance.md)
+    assert need(10_000, 100) < 8 << 30  # the default study at 10,000 trials fits a small machine

@@ -23,6 +23,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from kmfdq._runtime import memory
+from kmfdq.errors import ResourceError
 from kmfdq.sim import mjx_arm, events
 from kmfdq.config import SweepConfig
 from kmfdq.config.keys import ProgramKey
@@ -36,6 +38,47 @@ from kmfdq.harness.rollout import TraceRow
 def horizon(cfg: SweepConfig, controller: Controller) -> int:
     """The most primitives a trial can send: its control budget plus every exploration."""
     return cfg.trials.budget + controller.explore_max
+
+
+FIXED_BYTES = 2 << 30
+"""What a study holds whatever its size (JAX, MJX, XLA compiling its programs), with room; docs/performance.md."""
+
+PER_KEPT = 6.0
+"""Peak bytes per byte of a trial's kept arrays: what the law in docs/performance.md measured (about 4: the
+draws, setups, the carry's copies while a chunk's lanes are put back, the results), times a margin of 1.5."""
+
+
+def memory_needed(cells: list[SweepConfig], controllers: list[Controller]) -> int:
+    """Bytes the studies ``cells`` (one, or a grid's group run side by side) would hold at their peak, from their
+    configs: ``FIXED_BYTES`` plus, per trial, ``PER_KEPT`` × the arrays the sweep keeps of it.
+
+    Those are its traces on the host (horizon × (1 + 2 joints + 8) floats, :class:`Traces`) and its carry on
+    the device: MJX data (a serial arm's, by its joints), the controller's state (its ``init``'s shapes,
+    traced without compiling: KMF-DQ's memory × (16 + joints) floats), the poses and stats. A per-trial
+    bound: the trace grows with the budget (the horizon), the state with ``controller.memory``."""
+    itemsize = jnp.zeros(()).dtype.itemsize
+    total = 0
+    for cfg, ctrl in zip(cells, controllers):
+        pose = jax.ShapeDtypeStruct((8,), jnp.zeros(()).dtype)
+        state = jax.eval_shape(lambda p, c=ctrl: c.init(jax.random.key(0), p), pose)
+        state_bytes = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(state))
+        n = cfg.arm.n
+        trace = horizon(cfg, ctrl) * (1 + 2 * n + 8) * itemsize
+        mjx_data = (256 + 128 * n + 16 * n * n) * itemsize  # paper3, float32: 2,132 B measured
+        total += cfg.trials.n * (trace + mjx_data + state_bytes + 32 * itemsize)
+    return int(FIXED_BYTES + PER_KEPT * total)
+
+
+def check_memory(cells: list[SweepConfig], controller: Registered | Controller | None = None) -> None:
+    """Refuses (``ResourceError``, one line) studies whose :func:`memory_needed` exceeds the memory available,
+    before any heavy work: a study sized past the machine would otherwise be killed by the kernel midway."""
+    controller = registry.resolve(controller)
+    built = [controller.build(c) if isinstance(controller, Registered) else controller for c in cells]
+    need, have = memory_needed(cells, built), memory.available()
+    if have is not None and need > have:
+        n = sum(c.trials.n for c in cells)
+        raise ResourceError(f"trials.n: {n:,} trials would need about {memory.gib(need)} of memory, and "
+                            f"{memory.gib(have)} is available; run fewer trials")
 
 
 def programs(cfg: SweepConfig, controller: Controller | Family, spec: Registered | None = None) -> rollout.Rollout:

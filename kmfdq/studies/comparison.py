@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from kmfdq.config import AdaptationConfig, CompareConfig
+from kmfdq.harness import sweep
 from kmfdq.output import report, rundir
 from kmfdq.studies.study import Result, load, run
 
@@ -21,8 +22,10 @@ def compare(cfg_or_path: Any, out: str | Path | None = None, progress: bool = Tr
     ``compare.md`` (a table) and ``compare.png`` (fraction reached vs primitives spent).
     """
     cfg = load(cfg_or_path, CompareConfig)
-    path = rundir.create(out, "compare", overwrite) if out is not None else None
     study = cfg.study()
+    for name in cfg.controllers:  # before the output directory: a study too large leaves nothing behind
+        sweep.check_memory([study], name)
+    path = rundir.create(out, "compare", overwrite) if out is not None else None
     runs = {}
     for name in cfg.controllers:
         if progress:
@@ -49,6 +52,9 @@ def adaptation(cfg_or_path: Any, out: str | Path | None = None, progress: bool =
     primitive per scenario, median and quartiles per controller, the change marked).
     """
     cfg = load(cfg_or_path, AdaptationConfig)
+    for sc in cfg.scenarios:  # before the output directory: a study too large leaves nothing behind
+        for name in cfg.controllers:
+            sweep.check_memory([cfg.study(sc)], name)
     path = rundir.create(out, "adaptation", overwrite) if out is not None else None
     runs: dict[str, dict[str, Result]] = {}
     for sc in cfg.scenarios:

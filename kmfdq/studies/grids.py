@@ -124,12 +124,14 @@ def grid(cfg_or_path: Any, sets: list[str] | None = None, controller: str | Regi
     """
     data = _mapping(cfg_or_path)
     all_cells = cells(data, sets)
-    path = rundir.create(out, "grid", overwrite) if out is not None else None
     ctrl = registry.resolve(controller)
     name = label(ctrl)
     groups: dict = {}
     for cell in all_cells:
         groups.setdefault(ProgramKey.of(cell.config, ctrl), []).append(cell)
+    for group in groups.values():  # a group's cells run side by side; checked before the output directory
+        sweep.check_memory([c.config for c in group], ctrl)
+    path = rundir.create(out, "grid", overwrite) if out is not None else None
     runs, rows = {}, {}
     for g, group in enumerate(groups.values()):
         ids = [c.id for c in group]

@@ -57,8 +57,9 @@ def run(cfg_or_path: Any, controller: str | Registered | Controller | None = Non
 
     A config with a ``grid:`` section runs as :func:`grid` and returns its cells' results by cell id.
 
-    The config is validated and the run directory claimed before any JAX work, so a bad config or an
-    existing run directory (without ``overwrite``) stops at once. With ``out``, the state between
+    The config is validated, its memory estimated (``sweep.check_memory``) and the run directory claimed
+    before any heavy work, so a bad config, a study larger than the memory available or an existing run
+    directory (without ``overwrite``) stops at once. With ``out``, the state between
     chunks is checkpointed there every ``run.checkpoint_s`` seconds and on SIGINT (which then raises
     :class:`~kmfdq.harness.sweep.Interrupted`); ``resume=True`` continues a run directory's checkpoint and
     ends with the arrays an uninterrupted run would have. The checkpoint is removed once the run is complete.
@@ -84,6 +85,9 @@ def run(cfg_or_path: Any, controller: str | Registered | Controller | None = Non
     if procs > 1:
         check(cfg.trials.n >= procs, "trials.n", f"at least one trial per process ({procs} processes)")
         check(not resume, "--resume", "one process (a study on several processes does not checkpoint)")
+    first, size = processes.block(cfg.trials.n, procs, me)
+    mine = dataclasses.replace(cfg, trials=dataclasses.replace(cfg.trials, n=size))
+    sweep.check_memory([mine], ctrl)  # before the run directory: a study too large leaves nothing behind
     writes = out is not None and me == 0
     path = rundir.claim(out, "robustness", overwrite, resume) if writes else None
     saver = None
@@ -91,8 +95,6 @@ def run(cfg_or_path: Any, controller: str | Registered | Controller | None = Non
         saver = sweep.Saver(path / checkpoint.NAME, checkpoint.meta(cfg, name, sweep.device_count()),
                             cfg.run.checkpoint_s, resume)
     age = provenance.process_age_s()
-    first, size = processes.block(cfg.trials.n, procs, me)
-    mine = dataclasses.replace(cfg, trials=dataclasses.replace(cfg.trials, n=size))
     with provenance.timing() as timed, _stop_on_sigint(saver):
         local = sweep.run(mine, progress=report.Progress() if progress else None, controller=ctrl, saver=saver,
                           first=first)
