@@ -1,6 +1,7 @@
 """The CLIs' answer to a user's mistake: one line on stderr naming the problem, exit status 2, no traceback."""
 
 import errno
+import json
 import os
 import subprocess
 import sys
@@ -206,3 +207,73 @@ def test_a_study_after_jax_started_leaves_the_flags_alone():
     clean = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "KMFDQ_XLA_FLAGS")}
     p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120, env=clean)
     assert p.returncode == 0 and p.stdout.split() == ["False", "''"], p.stderr
+
+
+@pytest.fixture
+def no_flags(monkeypatch):
+    """XLA_FLAGS empty, the once-per-process note forgotten."""
+    from kmfdq._runtime import xla_flags
+
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    xla_flags._note.cache_clear()
+    yield xla_flags
+    xla_flags._note.cache_clear()
+
+
+def test_a_flag_this_jaxlib_does_not_know_is_not_set_and_said_in_one_line(no_flags, monkeypatch, capsys):
+    xla_flags = no_flags
+    monkeypatch.setattr(xla_flags, "known", lambda flags=xla_flags.KMFDQ_FLAGS, cache=None:
+                        {f: f != xla_flags.CODEGEN_FLAG for f in flags})
+    xla_flags.cpu_codegen()
+    xla_flags.cpu_codegen()  # said once per process
+    assert os.environ.get("XLA_FLAGS", "") == ""
+    assert capsys.readouterr().err == ("kmfdq: note: this jaxlib does not know --xla_cpu_use_fusion_emitters; "
+                                       "not set\n")
+    xla_flags._add_flag(xla_flags.FLAG, 3)  # a flag it knows is set
+    assert os.environ["XLA_FLAGS"] == "--xla_force_host_platform_device_count=3"
+    assert xla_flags.unknown() == [xla_flags.CODEGEN_FLAG] and capsys.readouterr().err == ""
+
+
+def test_the_flag_check_reads_jaxlib_without_starting_it_and_caches_its_answer(no_flags, tmp_path, monkeypatch):
+    xla_flags = no_flags
+    cache = tmp_path / "flags.json"
+    # The installed jaxlib knows the flags kmfdq sets (else this suite's processes would abort)
+    assert xla_flags.known(cache=cache) == {xla_flags.CODEGEN_FLAG: True, xla_flags.FLAG: True}
+    assert xla_flags.known(("--xla_no_such_flag_kmfdq",), cache=None) == {"--xla_no_such_flag_kmfdq": False}
+    # A registered flag is a C string; a removed one only a reserved name in the protobuf descriptor.
+    lib = tmp_path / "libjax_common.so"
+    lib.write_bytes(b"\x7fELF\0xla_cpu_use_fusion_emitters\0Dump LLVM IR.\0"
+                    b"R\x1cxla_force_host_platform_device_countR\x05other\0")
+    monkeypatch.setattr(xla_flags, "libraries", lambda: [lib])
+    assert xla_flags.known(cache=cache) == {xla_flags.CODEGEN_FLAG: True, xla_flags.FLAG: False}
+    monkeypatch.setattr(xla_flags, "_scan", lambda *a: pytest.fail("scanned again"))
+    assert xla_flags.known(cache=cache) == {xla_flags.CODEGEN_FLAG: True, xla_flags.FLAG: False}
+    assert len(json.loads(cache.read_text())) == 2  # the real jaxlib's answer and the fake's, each by its key
+
+
+def test_a_study_larger_than_the_memory_stops_at_once_in_one_line(good, tmp_path, monkeypatch, capsys):
+    from kmfdq._runtime import memory
+
+    monkeypatch.setattr(memory, "available", lambda: 3 << 30)
+    for main, argv in ((robustness, ["--set", "trials.n=100000"]), (compare, ["--set", "trials.n=100000"]),
+                       (robustness, ["--set", "trials.n=50000,60000"])):  # the last a grid
+        err = fails(main.main, ["--config", str(good), "--out", str(tmp_path / "never"), *argv], capsys)
+        assert "trials would need about" in err and "and 3 GiB is available" in err, err
+        assert not (tmp_path / "never").exists()
+
+
+def test_the_memory_estimate_grows_with_trials_and_budget_and_lets_10000_trials_run():
+    from kmfdq import config
+    from kmfdq.controllers import registry
+    from kmfdq.harness import sweep
+
+    spec = registry.resolve(None)
+
+    def need(n, budget, **controller):
+        cfg = config.from_dict(config.SweepConfig, {"trials": {"n": n, "budget": budget}, "controller": controller})
+        return sweep.memory_needed([cfg], [spec.build(cfg)])
+
+    assert need(100, 5) < need(1000, 5) < need(1000, 50) < need(1000, 50, memory=512)
+    per_trial = need(2000, 5) - need(1000, 5)
+    assert 40e3 * 1000 < per_trial < 200e3 * 1000  # peak RSS grew by about 40 kB a trial (docs/performance.md)
+    assert need(10_000, 100) < 8 << 30  # the default study at 10,000 trials fits a small machine
