@@ -58,6 +58,9 @@ class State(NamedTuple):
     key: Array
     within: Array  # () int32, looks in a row within σ of the target (this one included)
     fresh_from: Array  # () int32, entries written before this one are stale (``forget: surprise``)
+    scale: Array  # () exploratory torques' fraction of each joint's limit (adapted: ``explore_size``)
+    log_gain: Array  # () sum over explorations of log(DQdist moved / rms torque fraction sent)
+    gains: Array  # () int32, explorations in log_gain
     holding: Holding | None = None  # ``holding: learned`` only
 
 
@@ -73,6 +76,9 @@ def subgoal(pose: Array, target: Array, step_cap: float, final_cap: float = 0.0)
     t = jnp.minimum(1.0, step / jnp.maximum(d, step))
     return dq.sclerp(pose, target, t)
 
+
+RMS_UNIFORM = 1 / np.sqrt(3)
+"""The rms of a uniform draw in [-1, 1]: an exploratory primitive's rms torque fraction per unit scale."""
 
 STALE = 1e3
 """Added to a stale entry's distance (DQdist is a few units at most): stale entries rank after every fresh one."""
@@ -174,7 +180,6 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max, task: TaskConfig = Task
     m, k = cfg.memory, cfg.k
     fit_local = local_model or dq_regression(cfg.regression)
     limit = limits(tau_max, n_joints)
-    explore = cfg.explore_scale * limit
     learned = cfg.holding == "learned"
     probe = cfg.probe * limit
     stiff = self_motion_brakes(n_joints)
@@ -205,6 +210,9 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max, task: TaskConfig = Task
             key=key,
             within=jnp.zeros((), jnp.int32),
             fresh_from=jnp.zeros((), jnp.int32),
+            scale=jnp.asarray(cfg.explore_scale, dtype),
+            log_gain=jnp.zeros((), dtype),
+            gains=jnp.zeros((), jnp.int32),
             holding=holding,
         )
 
@@ -217,7 +225,8 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max, task: TaskConfig = Task
         dtype = pose.dtype
         done, within, look = hold(state.done, state.within, pose, target, task.sigma, task.confirm)
         key, sub = jax.random.split(state.key)
-        explore_tau = jax.random.uniform(sub, (n_joints,), dtype, -1, 1) * jnp.asarray(explore, dtype)
+        kick = jnp.where(state.memory.count < cfg.initial_explore, 1.0, cfg.kick_scale).astype(dtype)
+        explore_tau = jax.random.uniform(sub, (n_joints,), dtype, -1, 1) * (jnp.asarray(limit, dtype) * state.scale * kick)
 
         # Control: desired displacement to the sub-goal, fitted on the k nearest observations.
         desired = dq.rel(pose, subgoal(pose, target, cfg.step_cap, cfg.final_cap))
@@ -255,10 +264,21 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max, task: TaskConfig = Task
         error = dq.dist(state.anticipated, achieved)
         surprised = ~state.exploring & (error > cfg.surprise_ratio * expected) & (error > cfg.surprise_min)
         grant = jnp.where(surprised, jnp.minimum(cfg.reexplore_count, cfg.reexplore_max - state.reexplored), 0)
+        dtype = pose_before.dtype
+        # Exploration sized to the sub-goals: the gain (DQdist moved per rms torque fraction) seen so far
+        # sets the scale at which a uniform exploratory primitive moves about ``explore_size``.
+        moved = dq.dist(dq.identity(dtype=dtype), achieved)
+        sent = jnp.sqrt(jnp.mean(jnp.square(tau / jnp.asarray(limit, dtype))))
+        seen = state.exploring & (sent > 0) & (moved > 0)
+        log_gain = state.log_gain + jnp.where(seen, jnp.log(jnp.where(seen, moved / jnp.where(seen, sent, 1), 1)), 0)
+        gains = state.gains + seen.astype(jnp.int32)
+        adapted = cfg.explore_size / (jnp.exp(log_gain / jnp.maximum(gains, 1)) * RMS_UNIFORM)
+        scale = jnp.where((cfg.explore_size > 0) & (gains > 0), jnp.clip(adapted, 1e-3, 1.0), state.scale)
         recorded = state._replace(
             memory=stored,
             explore_left=state.explore_left + grant,
             reexplored=state.reexplored + grant,
+            scale=scale.astype(dtype), log_gain=log_gain.astype(dtype), gains=gains,
         )
         if cfg.forget == "surprise":  # what the model was built on may be out of date: prefer what follows
             recorded = recorded._replace(fresh_from=jnp.where(surprised, mem.count, state.fresh_from))

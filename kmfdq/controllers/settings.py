@@ -67,7 +67,10 @@ class ControllerConfig:
     final_cap: float = 0.03
     memory: int | None = None  # None: room for every primitive of a trial (``memory_for``)
     initial_explore: int | None = None  # None: 2·(n + 1)
-    explore_scale: float = traced(0.1)  # exploratory torques uniform in ±scale·(each joint's torque limit)
+    explore_scale: float = traced(0.1)  # the first exploratory torques: uniform in ±scale·(each joint's torque limit)
+    explore_size: float = traced(0.1)  # > 0: the scale adapts until exploratory moves are about this DQdist;
+                                       # 0: explore_scale throughout
+    kick_scale: float = traced(0.5)  # re-explorations at this fraction of the exploration's scale
     reexplore_count: int = traced(2)
     reexplore_max: int = traced(40)
     surprise_ratio: float = traced(2.0)
