@@ -27,9 +27,11 @@ def test_explores_first_then_regresses():
     target = pose(0.3, [0.4, 0.2, 0.1])
     s = CTRL.init(jax.random.key(0), p)
     for i in range(CFG.initial_explore):
+        scale = float(s.scale)  # explore_scale at first, then sized to the moves seen (explore_size)
         tau, s, d = DECIDE(s, p, target)
         assert (bool(s.exploring) and bool(d.exploring) and not bool(d.done)
-                and np.all(np.abs(np.asarray(tau)) <= CFG.explore_scale * 10.0))
+                and np.all(np.abs(np.asarray(tau)) <= scale * 10.0 * (1 + 1e-6)))
+        assert i > 0 or scale == np.float32(CFG.explore_scale)
         # A fake arm whose displacement is linear in the torque.
         p2 = dq.mul(p, pose(0.05 * tau[2], 0.01 * tau))
         s = RECORD(s, p, tau, p2)
@@ -38,6 +40,41 @@ def test_explores_first_then_regresses():
     assert not bool(s2.exploring) and not bool(s2.done) and not bool(d.exploring)
     assert np.all(np.isfinite(np.asarray(tau))) and np.all(np.abs(np.asarray(tau)) <= 10.0)
     assert int(s2.explore_left) == 0
+
+
+def test_exploration_sized_to_the_arm():
+    """explore_size: on a fake arm whose displacement is linear in the torque, with a gain no setting
+    knows, the exploratory moves after the first have the DQdist ``explore_size`` asks for (on average:
+    a uniform draw's size varies), whatever the gain."""
+    cfg = dataclasses.replace(CFG, initial_explore=12, memory=16, explore_size=0.02)
+    ctrl = kmf_dq.kmfdq(cfg, n_joints=3, tau_max=10.0)
+    decide, record = jax.jit(ctrl.decide), jax.jit(ctrl.record)
+    p, target = pose(0.0, [0.5, 0.0, 0.0]), pose(0.3, [0.4, 0.2, 0.1])
+    for gain in (1.0, 10.0):
+        s, moved = ctrl.init(jax.random.key(3), p), []
+        for _ in range(cfg.initial_explore):
+            tau, s, _ = decide(s, p, target)
+            p2 = dq.mul(p, pose(0.01 * gain * tau[2], 0.01 * gain * tau))
+            moved.append(float(dq.dist(p, p2)))
+            s = record(s, p, tau, p2)
+        assert 0.5 * cfg.explore_size < np.exp(np.mean(np.log(moved[1:]))) < 1.5 * cfg.explore_size, (gain, moved)
+        assert moved[0] > 2 * cfg.explore_size if gain == 10.0 else moved[0] < 0.5 * cfg.explore_size
+
+
+def test_a_fit_that_is_not_finite_is_never_sent():
+    """A local model that answers NaN (a degenerate neighbourhood) gives an exploratory primitive instead:
+    the torques a trial sends are always finite."""
+    nan_fit = lambda desired, psi, a, tau_max: kmf_dq.LocalFit(jnp.full((3,), jnp.nan), jnp.full((8,), jnp.nan),
+                                                               jnp.asarray(jnp.nan))
+    ctrl = kmf_dq.kmfdq(CFG, n_joints=3, tau_max=10.0, local_model=nan_fit)
+    p, target = pose(0.0, [0.5, 0.0, 0.0]), pose(0.3, [0.4, 0.2, 0.1])
+    s = ctrl.init(jax.random.key(4), p)
+    for i in range(CFG.initial_explore + 3):
+        tau, s, d = ctrl.decide(s, p, target)
+        assert np.all(np.isfinite(np.asarray(tau))) and bool(d.exploring), i
+        p2 = dq.mul(p, pose(0.05 * tau[2], 0.01 * tau))
+        s = ctrl.record(s, p, tau, p2)
+        assert int(s.explore_left) >= 0 and np.isfinite(float(s.residual))
 
 
 def test_holds_at_target_and_freezes():

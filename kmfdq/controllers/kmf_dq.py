@@ -235,10 +235,12 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max, task: TaskConfig = Task
         fit = fit_local(desired, state.memory.disp[idx], a, jnp.asarray(limit, dtype))  # eqs. 20–21
 
         still = done | look | unready(state)
-        exploring = (state.explore_left > 0) & ~still
+        # A fit that is not finite (a degenerate neighbourhood) is never sent: the step explores instead.
+        failed = ~jnp.all(jnp.isfinite(fit.tau)) | ~jnp.all(jnp.isfinite(fit.anticipated))
+        exploring = ((state.explore_left > 0) | failed) & ~still
         tau = jnp.where(still, 0, jnp.where(exploring, explore_tau, fit.tau)).astype(dtype)
         new = state._replace(
-            explore_left=state.explore_left - exploring.astype(jnp.int32),
+            explore_left=jnp.maximum(state.explore_left - exploring.astype(jnp.int32), 0),
             exploring=exploring,
             anticipated=jnp.where(exploring, dq.identity(dtype=dtype), fit.anticipated.astype(dtype)),
             residual=jnp.where(exploring | still, state.residual, fit.residual.astype(dtype)),
