@@ -19,6 +19,7 @@ import numpy as np
 
 from kmfdq.algebra import dq, quat
 from kmfdq.algebra.regression import dqreg, tangent
+from kmfdq.controllers import friction as fr
 from kmfdq.controllers.contract import Actuation, Controller, Decision
 from kmfdq.controllers.settings import ControllerConfig, RegressionConfig, TaskConfig
 from kmfdq.controllers.task import hold, looked
@@ -45,6 +46,14 @@ class Holding(NamedTuple):
     column: Array  # () int32: the first joint the next primitive's look probes
 
 
+class Friction(NamedTuple):
+    """The learned dead band (``friction: learned``, :mod:`kmfdq.controllers.friction`)."""
+
+    band: Array  # (n,) b̂: each joint's offset added to the waves
+    floor: Array  # (n,) the least the dead band can be: exploratory waves that moved nothing
+    sent: Array  # (M, n) the torques sent, beside memory's effective ones (re-read when b̂ changes)
+
+
 class State(NamedTuple):
     """Everything the controller knows: its memory, counters, phase and RNG key."""
 
@@ -62,6 +71,7 @@ class State(NamedTuple):
     log_gain: Array  # () sum over explorations of log(DQdist moved / rms torque fraction sent)
     gains: Array  # () int32, explorations in log_gain
     holding: Holding | None = None  # ``holding: learned`` only
+    friction: Friction | None = None  # ``friction: learned`` only
 
 
 def subgoal(pose: Array, target: Array, step_cap: float, final_cap: float = 0.0) -> Array:
@@ -181,6 +191,7 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max, task: TaskConfig = Task
     fit_local = local_model or dq_regression(cfg.regression)
     limit = limits(tau_max, n_joints)
     learned = cfg.holding == "learned"
+    frictional = cfg.friction == "learned"
     probe = cfg.probe * limit
     stiff = self_motion_brakes(n_joints)
     redundant = stiff is not None
@@ -199,6 +210,8 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max, task: TaskConfig = Task
         holding = Holding(hold=jnp.zeros((n_joints,), dtype), drift=jnp.zeros((6, n_joints), dtype),
                           measured=jnp.zeros((n_joints,), bool),
                           column=jnp.zeros((), jnp.int32)) if learned else None
+        friction = Friction(band=jnp.zeros((n_joints,), dtype), floor=jnp.zeros((n_joints,), dtype),
+                            sent=jnp.zeros((m, n_joints), dtype)) if frictional else None
         return State(
             memory=memory,
             explore_left=jnp.asarray(cfg.initial_explore, jnp.int32),
@@ -214,6 +227,7 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max, task: TaskConfig = Task
             log_gain=jnp.zeros((), dtype),
             gains=jnp.zeros((), jnp.int32),
             holding=holding,
+            friction=friction,
         )
 
     def unready(state: State) -> Array:
@@ -237,6 +251,8 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max, task: TaskConfig = Task
         still = done | look | unready(state)
         exploring = (state.explore_left > 0) & ~still
         tau = jnp.where(still, 0, jnp.where(exploring, explore_tau, fit.tau)).astype(dtype)
+        if frictional:  # the wave that moves as the effective torque tau would without friction
+            tau = fr.compensate(tau, state.friction.band, jnp.asarray(limit, dtype))
         new = state._replace(
             explore_left=state.explore_left - exploring.astype(jnp.int32),
             exploring=exploring,
@@ -253,6 +269,9 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max, task: TaskConfig = Task
         achieved = dq.rel(pose_before, pose_after)
         mem = state.memory
         i = mem.count % m
+        sent = tau
+        if frictional:  # memory holds effective torques, which displacements are about linear in
+            tau = fr.effective(sent, state.friction.band)
         stored = Memory(
             start=mem.start.at[i].set(pose_before),
             disp=mem.disp.at[i].set(achieved),
@@ -268,9 +287,9 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max, task: TaskConfig = Task
         # Exploration sized to the sub-goals: the gain (DQdist moved per rms torque fraction) seen so far
         # sets the scale at which a uniform exploratory primitive moves about ``explore_size``.
         moved = dq.dist(dq.identity(dtype=dtype), achieved)
-        sent = jnp.sqrt(jnp.mean(jnp.square(tau / jnp.asarray(limit, dtype))))
-        seen = state.exploring & (sent > 0) & (moved > 0)
-        log_gain = state.log_gain + jnp.where(seen, jnp.log(jnp.where(seen, moved / jnp.where(seen, sent, 1), 1)), 0)
+        rms = jnp.sqrt(jnp.mean(jnp.square(tau / jnp.asarray(limit, dtype))))
+        seen = state.exploring & (rms > 0) & (moved > (fr.STILL if frictional else 0))
+        log_gain = state.log_gain + jnp.where(seen, jnp.log(jnp.where(seen, moved / jnp.where(seen, rms, 1), 1)), 0)
         gains = state.gains + seen.astype(jnp.int32)
         adapted = cfg.explore_size / (jnp.exp(log_gain / jnp.maximum(gains, 1)) * RMS_UNIFORM)
         scale = jnp.where((cfg.explore_size > 0) & (gains > 0), jnp.clip(adapted, 1e-3, 1.0), state.scale)
@@ -282,9 +301,27 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max, task: TaskConfig = Task
         )
         if cfg.forget == "surprise":  # what the model was built on may be out of date: prefer what follows
             recorded = recorded._replace(fresh_from=jnp.where(surprised, mem.count, state.fresh_from))
+        if frictional:
+            recorded = _learn_band(recorded, sent, moved, pose_after)
         # A held (done) trial keeps its state frozen; a look teaches nothing.
         frozen = state.done | looked(state.done, state.within) | unready(state)
         return jax.tree.map(lambda new, old: jnp.where(frozen, old, new), recorded, state)
+
+    def _learn_band(state: State, sent: Array, moved: Array, pose: Array) -> State:
+        """The dead band after the primitive ``sent`` (:mod:`kmfdq.controllers.friction`): its floor from an
+        exploratory wave that moved nothing, then a step of the search on how linear the
+        ``friction_window`` nearest observations are in it; memory's effective torques re-read under the new b̂."""
+        f, mem = state.friction, state.memory
+        dtype = pose.dtype
+        lim = jnp.asarray(limit, dtype)
+        written = f.sent.at[(mem.count - 1) % m].set(sent)
+        floor = fr.still(f.floor, sent, moved, state.exploring)
+        idx = nearest(mem, pose, cfg.friction_window, state.fresh_from)
+        band = fr.search(f.band, floor, written[idx], tangent(mem.disp[idx]), lim, cfg.friction_step)
+        band = jnp.where(mem.count >= cfg.friction_window, band, jnp.maximum(f.band, floor)).astype(dtype)
+        prim = jnp.where((written_at(mem) >= 0)[:, None], fr.effective(written, band), mem.prim)
+        return state._replace(memory=mem._replace(prim=prim.astype(dtype)),
+                              friction=Friction(band=band, floor=floor.astype(dtype), sent=written))
 
     def cols(state: State) -> Array:
         """The joints (P,) the next primitive's look probes: ``probes`` of them in turn."""

@@ -42,6 +42,10 @@ def memory_for(primitives: int) -> int:
 FORGET = ("none", "surprise")
 """Memory policies of KMF-DQ (``ControllerConfig.forget``)."""
 
+FRICTION = ("none", "learned")
+"""Friction schemes of KMF-DQ (``ControllerConfig.friction``): none, or a per-joint dead band learned from
+the waves sent and the poses they reached (``kmfdq.controllers.friction``)."""
+
 HOLDING = ("none", "learned")
 """Holding-torque schemes of KMF-DQ (``ControllerConfig.holding``): none, or learned from drift (gravity)."""
 
@@ -80,6 +84,9 @@ class ControllerConfig:
     holding: str = "none"  # "learned": a holding torque learned from the drift its look phases show (under gravity)
     probe: float = traced(0.1)  # the holding scheme's probe: + this fraction of each joint's torque limit
     probes: int | None = None  # ... joints probed in each primitive's look (a drift-matrix column each); None: n
+    friction: str = "none"  # "learned": each joint's dead band learned and added to the waves (joint friction)
+    friction_step: float = traced(0.25)  # ... the dead-band search's relative step per primitive
+    friction_window: int | None = None  # ... observations (nearest) the error is fitted on; None: 4·n
     regression: RegressionConfig = RegressionConfig()
 
     def for_joints(self, n: int, budget: int = STANDALONE_BUDGET) -> "ControllerConfig":
@@ -88,9 +95,12 @@ class ControllerConfig:
         k = n + 1 if self.k is None else self.k
         explore = 2 * (n + 1) if self.initial_explore is None else self.initial_explore
         probes = n if self.probes is None else self.probes
+        window = 4 * n if self.friction_window is None else self.friction_window
         _check(probes <= n, "controller.probes", f"at most the arm's {n} joints, got {probes}")
         memory = memory_for(explore + budget + self.reexplore_max) if self.memory is None else self.memory
-        return dataclasses.replace(self, k=k, initial_explore=explore, probes=probes, memory=memory)
+        _check(window <= memory, "controller.friction_window", f"at most controller.memory ({memory}), got {window}")
+        return dataclasses.replace(self, k=k, initial_explore=explore, probes=probes, memory=memory,
+                                   friction_window=window)
 
     def validate(self, key: str) -> None:
         _check(self.k is None or self.k >= 1, f"{key}.k", "k ≥ 1 nearest neighbours, or null for n + 1")
@@ -114,6 +124,10 @@ class ControllerConfig:
         _check(self.surprise_ratio > 0, f"{key}.surprise_ratio", "a ratio > 0")
         _check(self.surprise_min >= 0, f"{key}.surprise_min", "a distance ≥ 0")
         _check(self.forget in FORGET, f"{key}.forget", f"one of {list(FORGET)}, got {self.forget!r}")
+        _check(self.friction in FRICTION, f"{key}.friction", f"one of {list(FRICTION)}, got {self.friction!r}")
+        _check(0 < self.friction_step <= 1, f"{key}.friction_step", "a relative step in (0, 1]")
+        _check(self.friction_window is None or self.friction_window >= 2, f"{key}.friction_window",
+               "a count ≥ 2, or null for 4·n")
         _check(self.holding in HOLDING, f"{key}.holding", f"one of {list(HOLDING)}, got {self.holding!r}")
         _check(0 < self.probe <= 1, f"{key}.probe", "a fraction of the torque limit in (0, 1]")
         _check(self.probes is None or self.probes >= 1, f"{key}.probes", "a count of joints ≥ 1, or null for n")
