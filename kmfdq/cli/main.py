@@ -65,6 +65,9 @@ def parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=what, description=f"Runs {what}: a run directory per study, a table, a "
                                                          "figure.")
         _study_args(p, "output directory")
+        p.add_argument("--resume", action="store_true",
+                       help="continue an interrupted run in --out: complete studies are read back, the one cut off "
+                            "resumes from its checkpoint, the missing ones run")
     poly = sub.add_parser("polygon", help="the polygon experiment (Table 2, Figs. 3-6)",
                           description="Reaches the config's target poses in turn, the controller's memory kept.")
     _study_args(poly, "run directory", host_devices=False, sets=False)
@@ -151,6 +154,7 @@ def _comparison(args, kind: str) -> dict:
     from kmfdq._runtime import compile_cache
     from kmfdq.config import AdaptationConfig, CompareConfig, from_dict
     from kmfdq.errors import check
+    from kmfdq.harness import sweep
     from kmfdq.output import report, rundir
     from kmfdq.studies import comparison
 
@@ -162,7 +166,13 @@ def _comparison(args, kind: str) -> dict:
     compile_cache.enable()
     t0 = time.perf_counter()
     run = comparison.compare if kind == "compare" else comparison.adaptation
-    runs = run(cfg, out=out, overwrite=args.overwrite)  # the output directory claimed before any work
+    try:  # the output directory claimed before any work
+        runs = run(cfg, out=out, overwrite=args.overwrite, resume=args.resume)
+    except sweep.Interrupted as e:
+        sets = "".join(f" --set {s}" for s in args.set)
+        print(f"stopped at primitive {e.t} of {Path(e.path).parent}; to continue: {PROG} {args.command} "
+              f"{args.config}{sets} --out {out} --resume", file=sys.stderr)
+        raise SystemExit(130) from None
     if kind == "compare":
         metrics = {k: r.metrics for k, r in runs.items()}
         print(report.compare_table(metrics))

@@ -24,7 +24,7 @@ from kmfdq.config.loader import KeyRenamed
 from kmfdq.errors import ConfigError, RunDirError
 from kmfdq.output.rundir import CHECKPOINT as NAME, write_atomic
 
-__all__ = ["NAME", "meta", "save", "load", "restore", "check_matches"]
+__all__ = ["NAME", "meta", "save", "load", "restore", "check_matches", "check_same_config"]
 
 
 def meta(cfg, controller: str, devices: int) -> dict:
@@ -100,9 +100,30 @@ def check_matches(meta: dict, expected: dict) -> None:
     with warnings.catch_warnings():  # a checkpoint written under renamed keys resumes (the keys moved)
         warnings.simplefilter("ignore", KeyRenamed)
         run = {**run, "config": migrate(run.get("config", {}))}
-    saved, now = _flat(run), _flat(expected)
+    _refuse_differences(_flat(run), _flat(expected), "the checkpoint was written by another run", "checkpoint")
+
+
+def check_same_config(stored: dict, cfg, source: str) -> None:
+    """Refuses (ConfigError naming the differing keys) to resume output whose stored config (``source``, a
+    config.yaml read as a mapping) is not ``cfg``'s; ``run.checkpoint_s`` may differ, as for a checkpoint."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", KeyRenamed)
+        stored = migrate(stored if isinstance(stored, dict) else {})
+    now = to_dict(cfg)
+    saved, now = _flat(stored), _flat(now)
+    for flat in (saved, now):
+        flat.pop("run.checkpoint_s", None)
+    _refuse_differences(saved, now, f"{source} holds another run's config", "stored")
+
+
+def _refuse_differences(saved: dict, now: dict, why: str, label: str) -> None:
     differ = sorted(k for k in saved.keys() | now.keys() if saved.get(k) != now.get(k))
     if differ:
-        shown = ", ".join(f"{k} (checkpoint {saved.get(k)!r}, now {now.get(k)!r})" for k in differ[:6])
+        shown = ", ".join(f"{k} ({label} {_short(saved.get(k))}, now {_short(now.get(k))})" for k in differ[:6])
         more = f" and {len(differ) - 6} more" if len(differ) > 6 else ""
-        raise ConfigError(f"cannot resume: the checkpoint was written by another run; {shown}{more}")
+        raise ConfigError(f"cannot resume: {why}; {shown}{more}")
+
+
+def _short(v, width: int = 80) -> str:
+    text = repr(v)
+    return text if len(text) <= width else text[:width - 3] + "..."

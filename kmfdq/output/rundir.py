@@ -67,6 +67,49 @@ def claim(out: str | Path | None, name: str, overwrite: bool = False, resume: bo
     return path
 
 
+def claim_group(out: str | Path | None, name: str, summary: str, overwrite: bool = False,
+                resume: bool = False) -> Path:
+    """``create``, or with ``resume`` the existing output directory ``out`` of an unfinished comparison or
+    adaptation study (one without its ``summary`` file, which is written last)."""
+    if not resume:
+        return create(out, name, overwrite)
+    if overwrite:
+        raise RunDirError("--resume continues an output directory and --overwrite replaces it: give one of them")
+    if not out:
+        raise RunDirError("--resume needs the output directory to resume (--out)")
+    path = Path(out)
+    if not path.is_dir():
+        raise RunDirError(f"output directory {path}: not a directory, nothing to resume")
+    if (path / summary).exists():
+        raise RunDirError(f"output directory {path} holds a complete {name} ({summary}): nothing to resume")
+    try:
+        make_writable(path)
+    except OSError as e:
+        raise RunDirError(f"output directory {path}: cannot be written ({e.strerror or e})") from None
+    return path
+
+
+def read(path: Path) -> tuple[dict, dict, dict]:
+    """A complete run directory's (config mapping, metrics, arrays), as ``save`` wrote them."""
+    stored = read_config(path / "config.yaml")
+    try:
+        metrics = json.loads((path / "metrics.json").read_text())
+        with np.load(path / "arrays.npz") as z:
+            arrays = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as e:
+        raise RunDirError(f"run directory {path}: cannot be read ({e})") from None
+    return stored, metrics, arrays
+
+
+def read_config(path: Path) -> dict:
+    """A stored config.yaml as a mapping (empty when it holds none)."""
+    try:
+        stored = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as e:
+        raise RunDirError(f"{path}: cannot be read ({e})") from None
+    return stored if isinstance(stored, dict) else {}
+
+
 def write_atomic(path: Path, data: bytes | str) -> None:
     """Writes ``path`` via a temporary name and a rename, so a crash or a full disk never leaves half a file under the
     real name."""
