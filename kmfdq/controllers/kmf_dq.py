@@ -226,7 +226,8 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max, task: TaskConfig = Task
         done, within, look = hold(state.done, state.within, pose, target, task.sigma, task.confirm)
         key, sub = jax.random.split(state.key)
         kick = jnp.where(state.memory.count < cfg.initial_explore, 1.0, cfg.kick_scale).astype(dtype)
-        explore_tau = jax.random.uniform(sub, (n_joints,), dtype, -1, 1) * (jnp.asarray(limit, dtype) * state.scale * kick)
+        explore_tau = (jax.random.uniform(sub, (n_joints,), dtype, -1, 1)
+                       * (jnp.asarray(limit, dtype) * state.scale * kick))
 
         # Control: desired displacement to the sub-goal, fitted on the k nearest observations.
         desired = dq.rel(pose, subgoal(pose, target, cfg.step_cap, cfg.final_cap))
