@@ -34,6 +34,7 @@ __all__ = [
     "fk",
     "dh_fk",
     "dh_fk_matrix",
+    "native_mass_diagonal",
 ]
 
 INSTANCE_FIELDS = ("body_pos", "body_ipos", "body_iquat", "body_mass", "body_subtreemass", "body_inertia",
@@ -128,6 +129,14 @@ def build(arm: Arm = Arm(), dtype=None) -> tuple[mujoco.MjModel, mjx.Model]:
     # on this process's first device: MJX's default is the group's first, another process's under jax.distributed
     mjx_model = _cast_floats(mjx.put_model(mj_model, device=jax.local_devices()[0]), dtype)
     return mj_model, mjx_model
+
+
+def native_mass_diagonal(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+    """The diagonal M_jj (nv,) of native MuJoCo's joint-space inertia: ``qM`` where this mujoco has it (3.x),
+    else the last entry of each row of the lower-triangular CSR ``M`` (mujoco 4 has only that)."""
+    if hasattr(data, "qM"):
+        return data.qM[model.dof_Madr].copy()
+    return data.M[model.M_rowadr + model.M_rownnz - 1].copy()
 
 
 class Variation(NamedTuple):
