@@ -199,8 +199,8 @@ def settle(params, prim, batch, key):
     print(
         f"residual max|qvel| after the {prim.brake:g} s brake (max({prim.brake_damping:g} N m s/rad, "
         f"{prim.brake_rate:g}/s·M_jj)): random "
-        f"max {out['random_max']:.4f} (p50 {out['random_p50']:.1e}, p99 {out['random_p99']:.4f}), "
-        f"±limit corners max {out['corners_max']:.4f} rad/s  (B={batch} each)",
+        f"max {out['random_max']:.1e} (p50 {out['random_p50']:.1e}, p99 {out['random_p99']:.1e}), "
+        f"±limit corners max {out['corners_max']:.1e} rad/s  (B={batch} each)",
         flush=True,
     )
     return out
