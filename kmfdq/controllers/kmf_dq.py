@@ -182,8 +182,10 @@ def kmfdq(cfg: ControllerConfig, n_joints: int, tau_max, task: TaskConfig = Task
 
     ``local_model`` maps the k nearest observations to a primitive (default: DQreg,
     :func:`dq_regression`); memory, exploration, sub-goals and the surprise rule stay the same.
-    Exploratory torques are uniform in ±explore_scale·tau_max per joint: a joint's limit is sized
-    to what it carries, so one fraction suits the base and the wrist of one arm alike.
+    Exploratory torques are uniform in ±scale·tau_max per joint: a joint's limit is sized to what it
+    carries, so one fraction suits the base and the wrist of one arm alike. The scale starts at
+    ``explore_scale`` and is then set from the moves seen, so that exploratory primitives move about
+    ``explore_size`` (DQdist) on whatever arm this is; re-explorations kick at ``kick_scale`` of it.
     With ``holding: learned`` the controller also learns a holding torque (:func:`_watch` below).
     """
     cfg = cfg.for_joints(n_joints)
