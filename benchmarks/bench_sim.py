@@ -218,7 +218,8 @@ def native_trajectory(params, prim, q0, tau, every):
     normal = m.dof_damping.copy()
     pos, rot = [d.site_xpos[0].copy()], [d.site_xmat[0].reshape(3, 3).copy()]
     for k, (f, b) in enumerate(zip(factor, braking), start=1):
-        m.dof_damping[:] = np.maximum(prim.brake_damping, prim.brake_rate * mjx_arm.native_mass_diagonal(m, d)) if b else normal
+        braked = np.maximum(prim.brake_damping, prim.brake_rate * mjx_arm.native_mass_diagonal(m, d))
+        m.dof_damping[:] = braked if b else normal
         d.ctrl[:] = f * tau
         mujoco.mj_step(m, d)
         if k % stride == 0:

@@ -81,7 +81,8 @@ def native_rollout(params, qpos, tau, prim):
     normal = m.dof_damping.copy()
     for f, b in zip(factor, braking):
         # the brake of primitives.execute: each joint at max(floor, rate·M_jj) of the state d holds
-        m.dof_damping[:] = np.maximum(prim.brake_damping, prim.brake_rate * mjx_arm.native_mass_diagonal(m, d)) if b else normal
+        braked = np.maximum(prim.brake_damping, prim.brake_rate * mjx_arm.native_mass_diagonal(m, d))
+        m.dof_damping[:] = braked if b else normal
         d.ctrl[:] = f * tau
         mujoco.mj_step(m, d)
     m.dof_damping[:] = normal
