@@ -86,7 +86,7 @@ from kmfdq.algebra import dq, quat
 
 Array = jnp.ndarray
 
-__all__ = ["DQRegResult", "dqreg", "initial_guess", "tangent"]
+__all__ = ["DQRegResult", "dqreg", "initial_guess", "tangent", "ridge_solve", "lstsq"]
 
 # Defaults; see the module docstring.
 MAX_ITER = 100
@@ -105,6 +105,18 @@ class DQRegResult(NamedTuple):
     residual: Array  # () DQdist(q_d, DQLC(Q, w)) (eq. 16)
     iterations: Array  # () int32, L-BFGS iterations used
     converged: Array  # () bool, a stopping test fired before max_iter
+
+
+def ridge_solve(g: Array, rhs: Array, ridge: float = 1e-6) -> Array:
+    """(g + λI)⁻¹·rhs for a Gram matrix g (n, n), λ = ridge·tr(g)/n: finite when g is singular."""
+    n = g.shape[-1]
+    lam = ridge * jnp.trace(g) / n + jnp.finfo(g.dtype).tiny / jnp.finfo(g.dtype).eps
+    return jnp.linalg.solve(g + lam * jnp.eye(n, dtype=g.dtype), rhs)
+
+
+def lstsq(a: Array, y: Array, ridge: float = 1e-6) -> Array:
+    """argmin_x |a·x − y|² + λ|x|² for a (m, n), y (m, ...) (``ridge_solve`` of the normal equations)."""
+    return ridge_solve(a.T @ a, a.T @ y, ridge)
 
 
 def tangent(x: Array) -> Array:

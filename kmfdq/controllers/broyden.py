@@ -19,11 +19,11 @@ import jax
 import jax.numpy as jnp
 
 from kmfdq.algebra import dq
+from kmfdq.algebra.regression import ridge_solve, tangent
 from kmfdq.controllers.contract import Controller, Decision
-from kmfdq.controllers.kmf_dq import limits, ridge_solve, subgoal
+from kmfdq.controllers.kmf_dq import limits, subgoal
 from kmfdq.controllers.settings import BroydenConfig, ControllerConfig, TaskConfig
 from kmfdq.controllers.task import hold, looked
-from kmfdq.algebra.regression import tangent
 
 Array = jnp.ndarray
 

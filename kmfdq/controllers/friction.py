@@ -23,6 +23,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from kmfdq.algebra.regression import lstsq
+
 Array = jnp.ndarray
 
 STILL = 0.01
@@ -49,10 +51,7 @@ def misfit(sent: Array, y: Array, band: Array, ridge: float = 1e-6) -> Array:
     """How far the tangent displacements y (R, 6) are from linear in the effective torques of ``sent`` (R, n)
     under the dead band ``band`` (n,): |y − u·Jᵀ|²/|y|² for the least-squares J (6, n) on u = effective(sent)."""
     u = effective(sent, band)
-    g = u.T @ u
-    n = g.shape[-1]
-    lam = ridge * jnp.trace(g) / n + jnp.finfo(g.dtype).tiny / jnp.finfo(g.dtype).eps
-    jt = jnp.linalg.solve(g + lam * jnp.eye(n, dtype=g.dtype), u.T @ y)  # (n, 6)
+    jt = lstsq(u, y, ridge)  # (n, 6)
     return jnp.sum(jnp.square(y - u @ jt)) / jnp.maximum(jnp.sum(jnp.square(y)), jnp.finfo(y.dtype).tiny)
 
 

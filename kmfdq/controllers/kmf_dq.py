@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from kmfdq.algebra import dq, quat
-from kmfdq.algebra.regression import dqreg, tangent
+from kmfdq.algebra.regression import dqreg, lstsq, tangent
 from kmfdq.controllers import friction as fr
 from kmfdq.controllers.contract import Actuation, Controller, Decision
 from kmfdq.controllers.settings import ControllerConfig, RegressionConfig, TaskConfig
@@ -138,18 +138,6 @@ def from_tangent(y: Array) -> Array:
     v = y[..., :3]
     r = quat.exp(jnp.concatenate([jnp.zeros_like(v[..., :1]), v], axis=-1))
     return dq.from_rt(r, 2 * y[..., 3:])
-
-
-def ridge_solve(g: Array, rhs: Array, ridge: float = 1e-6) -> Array:
-    """(g + λI)⁻¹·rhs for a Gram matrix g (n, n), λ = ridge·tr(g)/n: finite when g is singular."""
-    n = g.shape[-1]
-    lam = ridge * jnp.trace(g) / n + jnp.finfo(g.dtype).tiny / jnp.finfo(g.dtype).eps
-    return jnp.linalg.solve(g + lam * jnp.eye(n, dtype=g.dtype), rhs)
-
-
-def lstsq(a: Array, y: Array, ridge: float = 1e-6) -> Array:
-    """argmin_x |a·x − y|² + λ|x|² for a (m, n), y (m, ...) (``ridge_solve`` of the normal equations)."""
-    return ridge_solve(a.T @ a, a.T @ y, ridge)
 
 
 def linear_regression(desired, psi, a, tau_max) -> LocalFit:
