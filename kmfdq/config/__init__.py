@@ -3,10 +3,10 @@
 
 from kmfdq.config.schema import *  # noqa: F401,F403
 from kmfdq.config.schema import __all__ as _schema_all
-from kmfdq.config.loader import from_dict, load, migrate, read, to_dict
+from kmfdq.config.loader import coerce, from_dict, load, migrate, read, to_dict
 from kmfdq.config.overrides import get, is_int, parse_sets, replace, with_overrides
 from kmfdq.config.keys import ProgramKey, traced
 from kmfdq.errors import ConfigError
 
-__all__ = [*_schema_all, "from_dict", "load", "migrate", "read", "to_dict", "get", "is_int", "parse_sets",
+__all__ = [*_schema_all, "coerce", "from_dict", "load", "migrate", "read", "to_dict", "get", "is_int", "parse_sets",
            "replace", "with_overrides", "ProgramKey", "traced", "ConfigError"]

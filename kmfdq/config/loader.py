@@ -20,7 +20,7 @@ import yaml
 from kmfdq.config.schema import DEPRECATED, SweepConfig, _join
 from kmfdq.errors import ConfigError, check as _check
 
-__all__ = ["from_dict", "load", "read", "to_dict", "migrate", "KeyRenamed"]
+__all__ = ["from_dict", "load", "coerce", "read", "to_dict", "migrate", "KeyRenamed"]
 
 
 class KeyRenamed(FutureWarning):
@@ -120,6 +120,17 @@ def from_dict(cls: type, data: dict) -> Any:
 def load(path: str | Path, cls: type = SweepConfig) -> Any:
     """Read and validate a YAML config file; a file that cannot be read or parsed is a ConfigError naming it."""
     return from_dict(cls, read(path))
+
+
+def coerce(cfg_or_path: Any, cls: type = SweepConfig) -> Any:
+    """A validated config from a path, a plain dict, or a config object of ``cls`` (returned as it is)."""
+    if isinstance(cfg_or_path, cls):
+        return cfg_or_path
+    if isinstance(cfg_or_path, dict):
+        return from_dict(cls, cfg_or_path)
+    if isinstance(cfg_or_path, (str, Path)):
+        return load(cfg_or_path, cls)
+    raise TypeError(f"expected a config path, dict or {cls.__name__}, got {type(cfg_or_path).__name__}")
 
 
 def read(path: str | Path) -> dict:

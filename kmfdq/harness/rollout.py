@@ -163,28 +163,22 @@ class Rollout(NamedTuple):
     rest: Callable  # (setup, carry) -> true poses after REST_S more seconds at the controller's holding torque
 
 
-@functools.lru_cache(maxsize=16)
-def make_rollout(key: ProgramKey, ctrl: Controller | Family) -> Rollout:
-    """The batched rollout of the controller ``ctrl`` on the key's arm: starts, FK targets, chunks of steps.
+class Trial(NamedTuple):
+    """One trial's pure functions on a key's arm (vmap them over a :class:`Setup`'s leading axis): the
+    study's programs (``make_rollout``) and ``kmfdq.diff``'s differentiable rollouts are both made of them."""
 
-    ``key`` names every setting the programs depend on as constants (``ProgramKey.of`` a study config).
-    ``ctrl`` is a :class:`~kmfdq.controllers.contract.Controller`, or a
-    :class:`~kmfdq.controllers.contract.Family` built per trial from the setup's ``knobs``. With the key's
-    ``events`` each trial's arm changes at its events' primitives; with a noisy ``observation`` the
-    controller sees the camera's poses, and a trial whose controller holds has reached its target only if
-    its true pose is within the setup's ``sigma`` (without noise, holding is reaching).
+    controller: Callable  # (setup) -> the trial's Controller, the family at its traced settings
+    models: Callable  # (setup (B, ...)) -> the trials' models for a whole chunk (None with events)
+    model_axes: Any  # vmap in_axes of ``models``' output
+    model_at: Callable  # (setup, step) -> the trial's model at primitive ``step``, its events applied
+    start: Callable  # (setup, q, key) -> Carry at rest at q, fresh controller
+    step: Callable  # (model, setup, target, carry) -> (carry, TraceRow): one primitive
+    frozen: Callable  # (target, carry) -> the TraceRow of a trial that does not move
 
-    ``run_chunk`` advances a batch of lanes by up to ``key.chunk`` primitives and stops early once all
-    of them have finished; a trial stops (frozen, zero torque, its controller state as it was)
-    once its controller holds, it produced a non-finite pose, or it spent its budget of control
-    steps. Its trace rows after the loop stopped are the frozen values. ``executed`` (one per
-    device) is the number of primitives the loop ran. Cached on the key and the controller, so
-    repeated runs of one config reuse the compiled code; a named family's programs are also kept on
-    disk under ``key.text()`` (``kmfdq._runtime.stored``).
-    """
-    desc, prim, chunk, devices, events, obs = (key.arm, key.primitive, key.chunk, key.devices, key.events,
-                                               key.observation)
-    family = ctrl if isinstance(ctrl, Family) else Family.fixed(ctrl)
+
+def trial_programs(key: ProgramKey, family: Family) -> Trial:
+    """The per-trial functions of the programs of ``key`` with the controller ``family`` (see make_rollout)."""
+    desc, prim, events, obs = key.arm, key.primitive, key.events, key.observation
 
     def controller(s: Setup) -> Controller:
         """The trial's controller: the family at the trial's settings (integer ones stored as exact floats)."""
@@ -194,8 +188,6 @@ def make_rollout(key: ProgramKey, ctrl: Controller | Family) -> Rollout:
     _, base = mjx_arm.build(desc)
     dtype = base.body_pos.dtype
     in_axes = mjx_arm.instance_axes(base).replace(dof_damping=0)  # with_physics'
-    mesh = trial_mesh(devices)
-    local = functools.partial(jax.shard_map, mesh=mesh, check_vma=False)
 
     def models(setup):
         """The trials' models for a whole chunk (None with events: each step makes its own)."""
@@ -272,6 +264,37 @@ def make_rollout(key: ProgramKey, ctrl: Controller | Family) -> Rollout:
     def frozen(target, c: Carry) -> TraceRow:
         """The trace row of a trial that does not move."""
         return TraceRow(dq.dist(c.pose, target), jnp.zeros_like(c.data.ctrl), c.pose, c.data.qpos)
+
+    return Trial(controller, models, model_axes, model_at, start_one, step_one, frozen)
+
+
+@functools.lru_cache(maxsize=16)
+def make_rollout(key: ProgramKey, ctrl: Controller | Family) -> Rollout:
+    """The batched rollout of the controller ``ctrl`` on the key's arm: starts, FK targets, chunks of steps.
+
+    ``key`` names every setting the programs depend on as constants (``ProgramKey.of`` a study config).
+    ``ctrl`` is a :class:`~kmfdq.controllers.contract.Controller`, or a
+    :class:`~kmfdq.controllers.contract.Family` built per trial from the setup's ``knobs``. With the key's
+    ``events`` each trial's arm changes at its events' primitives; with a noisy ``observation`` the
+    controller sees the camera's poses, and a trial whose controller holds has reached its target only if
+    its true pose is within the setup's ``sigma`` (without noise, holding is reaching).
+
+    ``run_chunk`` advances a batch of lanes by up to ``key.chunk`` primitives and stops early once all
+    of them have finished; a trial stops (frozen, zero torque, its controller state as it was)
+    once its controller holds, it produced a non-finite pose, or it spent its budget of control
+    steps. Its trace rows after the loop stopped are the frozen values. ``executed`` (one per
+    device) is the number of primitives the loop ran. Cached on the key and the controller, so
+    repeated runs of one config reuse the compiled code; a named family's programs are also kept on
+    disk under ``key.text()`` (``kmfdq._runtime.stored``).
+    """
+    chunk, devices = key.chunk, key.devices
+    family = ctrl if isinstance(ctrl, Family) else Family.fixed(ctrl)
+    one = trial_programs(key, family)
+    controller, models, model_axes, model_at = one.controller, one.models, one.model_axes, one.model_at
+    start_one, step_one, frozen = one.start, one.step, one.frozen
+    desc, prim = key.arm, key.primitive
+    mesh = trial_mesh(devices)
+    local = functools.partial(jax.shard_map, mesh=mesh, check_vma=False)
 
     def start(setup, q, keys):
         # One trial at a time (a scan): a trial's start is then the same in a batch of any size (a

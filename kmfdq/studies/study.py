@@ -42,13 +42,7 @@ class Result:
 
 def load(cfg_or_path: Any, cls: type = SweepConfig):
     """A validated config from a path, a plain dict, or a config object (returned as it is)."""
-    if isinstance(cfg_or_path, cls):
-        return cfg_or_path
-    if isinstance(cfg_or_path, dict):
-        return config.from_dict(cls, cfg_or_path)
-    if isinstance(cfg_or_path, (str, Path)):
-        return config.load(cfg_or_path, cls)
-    raise TypeError(f"expected a config path, dict or {cls.__name__}, got {type(cfg_or_path).__name__}")
+    return config.coerce(cfg_or_path, cls)
 
 
 def run(cfg_or_path: Any, controller: str | Registered | Controller | None = None, out: str | Path | None = None,
