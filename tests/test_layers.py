@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "kmfdq"
 
 LAYERS = ("errors", "settings", "_runtime", "algebra", "sim", "controllers", "config", "output", "harness",
-          "studies", "cli")
+          "diff", "studies", "cli")
 """Each layer imports only from itself and the layers before it (``docs/architecture.md``)."""
 
 MODEL_FREE = ("kmfdq.controllers.contract", "kmfdq.controllers.task", "kmfdq.controllers.kmf_dq",
@@ -99,21 +99,22 @@ def test_no_import_circle():
     assert not circle, circle
 
 
-def reach(start: str, stop: str) -> set[str]:
+def reach(start: str, stop: tuple[str, ...]) -> set[str]:
     """Every kmfdq module (and mujoco) that importing ``start`` can import, lazily imported ones included,
-    without following ``stop``."""
+    without following the modules ``stop``."""
     seen, todo = set(), [start]
     while todo:
         m = todo.pop()
         if m in seen:
             continue
         seen.add(m)
-        if m in MODULES and m != stop:
+        if m in MODULES and m not in stop:
             todo.extend(imports(MODULES[m], top_level=False) - seen)
     return seen - {start}
 
 
-MODEL_BASED = "kmfdq.controllers.model_based"
+MODEL_BASED = ("kmfdq.controllers.model_based", "kmfdq.controllers.calibrating")
+"""The declared exception: the controllers that know the nominal arm."""
 
 
 @pytest.mark.parametrize("module", MODEL_FREE)
@@ -121,8 +122,8 @@ def test_model_free_controllers_never_reach_the_simulation_layer(module):
     reached = reach(module, stop=MODEL_BASED)
     bad = sorted(m for m in reached if m.startswith(("kmfdq.sim", "mujoco", "kmfdq.harness")))
     assert not bad, bad
-    # only the registry names the model-based controller (the declared exception), which it imports when built
-    assert (MODEL_BASED in reached) == (module == "kmfdq.controllers.registry")
+    # only the registry names the model-based controllers (the declared exception), which it imports when built
+    assert all((m in reached) == (module == "kmfdq.controllers.registry") for m in MODEL_BASED)
 
 
 def test_building_a_model_free_controller_loads_no_simulator():

@@ -157,3 +157,28 @@ def polygon_figures(r: dict, out: Path) -> None:
     ax.set(xlabel="step", ylabel="DQdist to target", title="pose distance (eq. 10)")
     ax.legend()
     _save(fig, out / "fig6_distance.png")
+
+
+def sensitivity(results: dict, path: Path) -> None:
+    """Bars of the median |∂DQdist/∂ln p| per arm parameter and joint (``kmfdq.diff.sensitivity``), one panel
+    per arm, one colour per controller: ``results`` is {arm: {controller: sensitivity's dict}}."""
+    arms = list(results)
+    fig, axes = plt.subplots(1, len(arms), figsize=(6.5 * len(arms), 4), squeeze=False)
+    for ax, arm in zip(axes[0], arms):
+        per = results[arm]
+        names = list(per)
+        first = per[names[0]]
+        labels = [(k, j) for k in first if k != "final" for j in range(len(first[k]["median_abs"]))]
+        x = np.arange(len(labels))
+        width = 0.8 / len(names)
+        for i, name in enumerate(names):
+            vals = [per[name][k]["median_abs"][j] / 100 for k, j in labels]  # per 1 % of the parameter
+            ax.bar(x + (i - (len(names) - 1) / 2) * width, vals, width, label=name)
+        short = {"arm.link_scale": "length", "arm.link_masses": "mass", "arm.damping": "damping",
+                 "primitive.brake_damping": "brake"}
+        ax.set_xticks(x, [f"{short.get(k, k)} {j + 1}" if len(first[k]["median_abs"]) > 1 else short.get(k, k)
+                          for k, j in labels], rotation=60, ha="right")
+        ax.set_yscale("log")
+        ax.set(ylabel="median |Δ DQdist| per 1 % of the parameter", title=arm)
+        ax.legend()
+    _save(fig, path)
