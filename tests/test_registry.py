@@ -33,9 +33,9 @@ def registered():
 
 
 def test_the_built_in_controllers_come_through_the_same_door():
-    assert registry.names()[:4] == registry.BUILTIN == ("kmfdq", "broyden", "kmf_linear", "model_based")
-    assert kmfdq.controller_names()[:4] == registry.BUILTIN
-    assert [registry.get(n).knows_arm for n in registry.BUILTIN] == [False, False, False, True]
+    assert registry.names()[:5] == registry.BUILTIN == ("kmfdq", "broyden", "kmf_linear", "model_based", "calibrating")
+    assert kmfdq.controller_names()[:5] == registry.BUILTIN
+    assert [registry.get(n).knows_arm for n in registry.BUILTIN] == [False, False, False, True, True]
     assert registry.resolve(None) is registry.get("kmfdq") and registry.resolve("broyden") is registry.get("broyden")
 
 

@@ -19,7 +19,8 @@ and is never told a trial's actual arm. Like the others it receives only poses, 
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import functools
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -134,24 +135,45 @@ def plan(inertia: Array, full: Array, duration: float, tau_max: Array) -> tuple[
     return jnp.clip(alpha * tau, -tau_max, tau_max), alpha
 
 
-def model_based(cfg: ControllerConfig, mb: ModelBasedConfig, nominal: Arm, prim: Primitive,
-                task: TaskConfig = TaskConfig()) -> Controller[State]:
-    """The model-based controller on the nominal arm, reaching within ``task.sigma`` as the others do."""
-    _, model = mjx_arm.build(nominal)
-    n = nominal.n
-    limit, duration = np.asarray(nominal.torque_limit), prim.duration
+class Belief(NamedTuple):
+    """The arm a model-based controller believes in, as functions of its parameters θ (any pytree; () for
+    the nominal arm): what its IK, its inertia and its simulated primitives are computed on."""
 
-    def fk(q):
+    fk: Callable  # (θ, q (n,)) -> the end-effector pose (8,)
+    model: Callable  # (θ) -> the mjx.Model of that arm
+
+
+def nominal_belief(nominal: Arm) -> Belief:
+    """The nominal arm, fixed (θ = ()): the DH table's FK (a model file's: MJX's kinematics of it)."""
+    _, model = mjx_arm.build(nominal)
+
+    def fk(theta, q):
         if nominal.model is not None:  # an arm from a model file: MJX's kinematics of the nominal model
             return mjx_arm.fk(model, q).astype(q.dtype)
         return mjx_arm.dh_fk(nominal, q)
 
-    def effective_inertia(q):
+    return Belief(fk, lambda theta: model)
+
+
+class Planner(NamedTuple):
+    """The model-based controller's steps on a :class:`Belief` at parameters θ (``model_based`` keeps θ = ();
+    ``calibrating`` refines it)."""
+
+    init: Callable  # (θ, pose) -> State
+    decide: Callable  # (θ, state, pose, target) -> (tau, state, Decision, q̂ of the pose)
+
+
+def planner(mb: ModelBasedConfig, nominal: Arm, prim: Primitive, task: TaskConfig, belief: Belief) -> Planner:
+    """IK on ``belief``'s FK, the square wave its inertia predicts, ``mb.shoot`` corrections by its simulation."""
+    n = nominal.n
+    limit, duration = np.asarray(nominal.torque_limit), prim.duration
+
+    def effective_inertia(model, q):
         """M(q) + B·d/2: the joint damping B of the wave, to first order."""
         return mass_matrix(model, q) + jnp.diag(jnp.asarray([b * duration / 2 for b in nominal.damping], q.dtype))
 
-    def shoot(q, full, inertia, planned):
-        """(τ, α) corrected by the miss of τ simulated on the nominal arm, then rescaled together
+    def shoot(model, q, full, inertia, planned):
+        """(τ, α) corrected by the miss of τ simulated on the believed arm, then rescaled together
         as far as the limits allow (α ≤ 1: never past the goal)."""
         tau, alpha = planned
         tau_max = jnp.asarray(limit, q.dtype)
@@ -160,15 +182,16 @@ def model_based(cfg: ControllerConfig, mb: ModelBasedConfig, nominal: Arm, prim:
         s = within(tau, tau_max, 1 / alpha)
         return jnp.clip(s * tau, -tau_max, tau_max), s * alpha
 
-    def init(key: Array, pose: Array) -> State:
+    def init(theta, pose: Array) -> State:
         """Multi-start IK of the first pose."""
-        del key  # the IK starts are fixed
+        fk = functools.partial(belief.fk, theta)
         q, res = ik_best(fk, pose, seeds(mb.ik_starts, n, pose.dtype), mb.ik_iters)
         return State(q=q, goal=q, residual=res, goal_residual=jnp.zeros_like(res), done=jnp.zeros((), bool),
                      within=jnp.zeros((), jnp.int32))
 
-    def decide(state: State, pose: Array, target: Array) -> tuple[Array, State, Decision]:
+    def decide(theta, state: State, pose: Array, target: Array):
         """Estimate q̂, solve the goal, send the square wave toward it (zero torque once done)."""
+        fk, model = functools.partial(belief.fk, theta), belief.model(theta)
         done, within, look = hold(state.done, state.within, pose, target, task.sigma, task.confirm)
         # One batch of IK solves: the pose from its prediction, the target from many starts.
         starts = jnp.concatenate([state.q[None], state.goal[None], seeds(mb.ik_starts, n, pose.dtype)])
@@ -177,9 +200,9 @@ def model_based(cfg: ControllerConfig, mb: ModelBasedConfig, nominal: Arm, prim:
         best = 1 + jnp.argmin(residuals[1:])
         q, res, goal, goal_res = qs[0], residuals[0], qs[best], residuals[best]
 
-        inertia = effective_inertia(q)
+        inertia = effective_inertia(model, q)
         full = wrap(goal - q)
-        tau, alpha = jax.lax.fori_loop(0, mb.shoot, lambda _, p: shoot(q, full, inertia, p),
+        tau, alpha = jax.lax.fori_loop(0, mb.shoot, lambda _, p: shoot(model, q, full, inertia, p),
                                        plan(inertia, full, duration, jnp.asarray(limit, q.dtype)))
         step = alpha * full
         ok = jnp.all(jnp.isfinite(tau)) & ~done & ~look  # a look: zero torque, the arm stays
@@ -188,18 +211,35 @@ def model_based(cfg: ControllerConfig, mb: ModelBasedConfig, nominal: Arm, prim:
                     within=within)
         # A held (done) trial keeps its state frozen.
         new = jax.tree.map(lambda n, o: jnp.where(state.done, o, n), new, state)
-        return tau, new, Decision(done=done, exploring=jnp.zeros((), bool))
+        return tau, new, Decision(done=done, exploring=jnp.zeros((), bool)), q
+
+    return Planner(init, decide)
+
+
+def summary(state: State) -> dict[str, Array]:
+    """The IK residuals, on the believed model, of the last pose and of the target."""
+    return {"ik_residual": state.residual, "goal_residual": state.goal_residual}
+
+
+def retarget(state: State) -> State:
+    """A new target: stop holding (the goal IK is multi-started every step anyway)."""
+    return state._replace(done=jnp.zeros_like(state.done), within=jnp.zeros_like(state.within))
+
+
+def model_based(cfg: ControllerConfig, mb: ModelBasedConfig, nominal: Arm, prim: Primitive,
+                task: TaskConfig = TaskConfig()) -> Controller[State]:
+    """The model-based controller on the nominal arm, reaching within ``task.sigma`` as the others do."""
+    plan_ = planner(mb, nominal, prim, task, nominal_belief(nominal))
+
+    def init(key: Array, pose: Array) -> State:
+        del key  # the IK starts are fixed
+        return plan_.init((), pose)
+
+    def decide(state: State, pose: Array, target: Array) -> tuple[Array, State, Decision]:
+        return plan_.decide((), state, pose, target)[:3]
 
     def record(state: State, pose_before: Array, tau: Array, pose_after: Array) -> State:
         """Nothing to learn: the next ``decide`` re-estimates q̂ from the pose it sees."""
         return state
-
-    def summary(state: State) -> dict[str, Array]:
-        """The IK residuals, on the nominal model, of the last pose and of the target."""
-        return {"ik_residual": state.residual, "goal_residual": state.goal_residual}
-
-    def retarget(state: State) -> State:
-        """A new target: stop holding (the goal IK is multi-started every step anyway)."""
-        return state._replace(done=jnp.zeros_like(state.done), within=jnp.zeros_like(state.within))
 
     return Controller(init, decide, record, summary, retarget, explore_max=0)

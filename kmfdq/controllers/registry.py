@@ -2,7 +2,7 @@
 
 ``register_controller(name, factory)`` makes a controller selectable by name everywhere a name is taken
 (``kmfdq.run``, ``kmfdq.compare``, a config's ``controllers:`` list, ``kmfdq run --controller``); the
-four built-in controllers are registered here the same way. An entry point resolves a name once
+five built-in controllers are registered here the same way. An entry point resolves a name once
 (:func:`resolve`) and passes the :class:`Registered` object down.
 
 A factory takes :class:`Settings` (the task, the controller sections, the nominal arm and primitive)
@@ -134,6 +134,12 @@ def _model_based(s: Settings):
     return model_based(s.controller, s.baselines.model_based, s.arm, s.primitive, s.task)
 
 
+def _calibrating(s: Settings):
+    from kmfdq.controllers.calibrating import calibrating
+
+    return calibrating(s.controller, s.baselines.model_based, s.baselines.calibrating, s.arm, s.primitive, s.task)
+
+
 DEFAULT = "kmfdq"
 """The controller a study runs when none is named."""
 
@@ -145,6 +151,9 @@ _register(Registered("kmf_linear", _kmf_linear, about="KMF-DQ with a least-squar
                      builtin=True))
 _register(Registered("model_based", _model_based, knows_arm=True,
                      about="IK and inverse dynamics on the nominal arm (the declared exception)", builtin=True))
+_register(Registered("calibrating", _calibrating, knows_arm=True,
+                     about="model_based, its arm's link lengths refined online from the poses it sees",
+                     builtin=True))
 
 BUILTIN = names()
 """The built-in controllers' names (a comparison's default list)."""

@@ -160,12 +160,35 @@ class ModelBasedConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class CalibratingConfig:
+    """The calibrating model-based controller (``kmfdq.controllers.calibrating``): ``model_based`` whose arm
+    parameters follow the poses it sees by recursive Gauss–Newton."""
+
+    prior: float = traced(1e-3)  # information on the nominal arm before any primitive (A₀ = prior·I)
+    forget: float = traced(1.0)  # A ← forget·A + JᵀJ each primitive (< 1: older primitives count less)
+    damping: float = traced(1e-3)  # Levenberg–Marquardt damping of the θ step, relative to mean(diag A)
+    step_max: float = traced(0.3)  # the longest θ step of one Gauss–Newton iteration
+    ik_iters: int = 10  # IK iterations of the pose a primitive started from (warm-started)
+    iterations: int = 3  # Gauss–Newton steps of the belief per primitive (re-linearised each)
+
+    def validate(self, key: str) -> None:
+        _check(self.prior > 0, f"{key}.prior", "> 0")
+        _check(0 < self.forget <= 1, f"{key}.forget", "in (0, 1]")
+        _check(self.damping >= 0, f"{key}.damping", "≥ 0")
+        _check(self.step_max > 0, f"{key}.step_max", "> 0")
+        _check(self.ik_iters >= 1, f"{key}.ik_iters", "≥ 1 IK iterations")
+        _check(self.iterations >= 1, f"{key}.iterations", "≥ 1 steps")
+
+
+@dataclasses.dataclass(frozen=True)
 class BaselinesConfig:
     """Settings of the baseline controllers that ``controller`` (KMF-DQ's section) does not hold."""
 
     broyden: BroydenConfig = BroydenConfig()
     model_based: ModelBasedConfig = ModelBasedConfig()
+    calibrating: CalibratingConfig = CalibratingConfig()
 
     def validate(self, key: str) -> None:
         self.broyden.validate(f"{key}.broyden")
         self.model_based.validate(f"{key}.model_based")
+        self.calibrating.validate(f"{key}.calibrating")

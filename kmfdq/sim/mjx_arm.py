@@ -286,8 +286,10 @@ def _mdh_link(theta, a, d, alpha):
     return rot, jnp.stack([a + z, -sa * d + z, ca * d + z], -1)
 
 
-def dh_fk_matrix(arm: Arm, q) -> tuple[jax.Array, jax.Array]:
-    """Analytic DH forward kinematics of the nominal arm: (R (...,3,3), t (...,3)) of joint angles q (...,n)."""
+def dh_fk_matrix(arm: Arm, q, link_scale=None, tool=None) -> tuple[jax.Array, jax.Array]:
+    """Analytic DH forward kinematics of the nominal arm: (R (...,3,3), t (...,3)) of joint angles q (...,n);
+    with ``link_scale`` (n,) each row's a and d scaled, with ``tool`` (3,) that offset added to the arm's
+    tool (in the last DH frame): an arm of those lengths, traced values welcome."""
     q = jnp.asarray(q)
     dtype = q.dtype if jnp.issubdtype(q.dtype, jnp.floating) else jnp.zeros(()).dtype
     q = q.astype(dtype)
@@ -296,14 +298,19 @@ def dh_fk_matrix(arm: Arm, q) -> tuple[jax.Array, jax.Array]:
     link = _dh_link if arm.convention == "standard" else _mdh_link
     for i, row in enumerate(arm.dh):
         theta = q[..., i] + math.radians(row.offset_deg) if row.offset_deg else q[..., i]
-        r_i, p_i = link(theta, jnp.asarray(row.a, dtype), jnp.asarray(row.d, dtype), math.radians(row.alpha_deg))
+        a, d = jnp.asarray(row.a, dtype), jnp.asarray(row.d, dtype)
+        if link_scale is not None:
+            a, d = a * link_scale[i], d * link_scale[i]
+        r_i, p_i = link(theta, a, d, math.radians(row.alpha_deg))
         pos = pos + jnp.einsum("...ij,...j->...i", rot, p_i)
         rot = rot @ r_i
-    pos = pos + jnp.einsum("...ij,j->...i", rot, jnp.asarray(arm.tool, dtype))
+    end = jnp.asarray(arm.tool, dtype) if tool is None else jnp.asarray(arm.tool, dtype) + tool
+    pos = pos + jnp.einsum("...ij,j->...i", rot, end)
     return rot, pos
 
 
-def dh_fk(arm: Arm, q) -> jax.Array:
-    """Analytic DH forward kinematics as a pose DQ (...,8): a pure-jnp cross-check of fk()."""
-    rot, pos = dh_fk_matrix(arm, q)
+def dh_fk(arm: Arm, q, link_scale=None, tool=None) -> jax.Array:
+    """Analytic DH forward kinematics as a pose DQ (...,8): a pure-jnp cross-check of fk() (``dh_fk_matrix``'s
+    ``link_scale`` and ``tool``)."""
+    rot, pos = dh_fk_matrix(arm, q, link_scale, tool)
     return dq.from_rt(quat.from_matrix(rot), pos)

@@ -1,0 +1,24 @@
+"""The calibrating model-based controller (kmfdq.controllers.calibrating): told the nominal arm only, it
+recovers each trial's link lengths from the poses it sees, and reaches more precisely than model_based."""
+
+import numpy as np
+
+from kmfdq.controllers import registry
+from kmfdq.studies import study
+
+from support import SMALL
+
+# Three trials whose arms differ from the nominal one by up to ±30 % per link (model_based keeps the nominal).
+SPREAD = {**SMALL, "trials": {"n": 3, "budget": 30}, "arm": {"link_length_spread": 0.3}}
+
+
+def test_recovers_the_link_lengths_it_was_not_told():
+    r = study.run(SPREAD, "calibrating", progress=False)
+    a = r.arrays
+    true = a["link_scale"]
+    believed = np.stack([a[f"link_factor_{j + 1}"] for j in range(3)], axis=1)
+    assert np.abs(true - 1).max() > 0.15  # the draws are far from the nominal arm
+    assert a["reached"].sum() >= 2, a["done_step"]  # (one long move is torque-limited past 30 primitives)
+    np.testing.assert_allclose(believed, true, atol=0.02)
+    assert np.all(a["ik_residual"] < 6e-3)  # the believed arm explains the final pose (nominal: up to 0.1)
+    assert registry.get("calibrating").knows_arm
