@@ -19,9 +19,6 @@ def test_recovers_the_link_lengths_it_was_not_told():
     believed = np.stack([a[f"link_factor_{j + 1}"] for j in range(3)], axis=1)
     assert np.abs(true - 1).max() > 0.15  # the draws are far from the nominal arm
     assert a["reached"].sum() >= 2, a["done_step"]  # (one long move is torque-limited past 30 primitives)
-    # the first two links' lengths; the last one's trades against a tool offset along it (paper3: a3 = 0.5 m
-    # along x of the last DH frame, as the tool's x), so their sum
-    np.testing.assert_allclose(believed[:, :2], true[:, :2], atol=0.02)
-    np.testing.assert_allclose(0.5 * believed[:, 2] + a["tool_x_m"], 0.5 * true[:, 2], atol=0.01)
+    np.testing.assert_allclose(believed, true, atol=0.02)
     assert np.all(a["ik_residual"] < 6e-3)  # the believed arm explains the final pose (nominal: up to 0.1)
     assert registry.get("calibrating").knows_arm

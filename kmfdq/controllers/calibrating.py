@@ -2,8 +2,8 @@
 
 Outside the pose-only set, as ``model_based`` is: it is told the nominal arm (never a trial's actual one)
 and sees only poses. It plans exactly as ``model_based`` does (IK, inertia, simulated shots), on a
-believed arm with parameters θ = (the log of each DH row's length factor (n), a massless tool offset (3)),
-starting from the nominal arm (θ = 0). After each primitive it asks how well that
+believed arm with parameters θ, the log of each DH row's length factor (n), starting from the nominal
+arm (θ = 0). After each primitive it asks how well that
 arm predicts what it saw:
 
 * the pose fit: q̂ = IK_θ(pose before), and the residual of FK_θ(q̂) against that pose (6);
@@ -12,10 +12,9 @@ arm predicts what it saw:
 
 both in tangent coordinates (ω/2, t/2). θ follows by recursive Gauss–Newton: the residual's Jacobian J
 in θ (forward mode through the MJX primitive; q̂'s dependence on θ by the implicit function theorem, a
-Gauss–Newton step of the IK) and an information matrix A kept in the state: a few damped Gauss–Newton
-steps on |θ − θ₀|²_{ρA} + prior·|θ|² + |r(θ)|² from the belief θ₀ before the primitive, each step's length
-capped, then A ← ρ·A + JᵀJ (an iterated extended Kalman update with forgetting ρ, and a fixed prior toward
-the nominal arm). A joint offset needs no
+Gauss–Newton step of the IK), an information matrix A kept in the state (a prior A₀ on the nominal arm):
+a few damped Gauss–Newton steps on |θ − θ₀|²_A + |r(θ)|² from the belief θ₀ before the primitive, each
+step's length capped, then A ← ρ·A + JᵀJ (an iterated extended Kalman update). A joint offset needs no
 parameter: it is a shift of q̂ that the IK absorbs (kinematics and inertia both follow the real
 configuration).
 """
@@ -42,33 +41,28 @@ Array = jnp.ndarray
 
 class State(NamedTuple):
     plan: mb_.State  # model_based's picture of the trial, on the believed arm
-    theta: Array  # (n + 3,) log link factors, tool offset (m)
-    info: Array  # (n + 3, n + 3) the information A of θ from the primitives seen (the prior apart)
+    theta: Array  # (n,) log link factors
+    info: Array  # (n, n) the information matrix A of θ
     q_seen: Array  # (n,) q̂ of the pose the last primitive started from
     error: Array  # () |r| of the last update: how far the believed arm missed what was seen
 
 
 def belief(nominal: Arm) -> mb_.Belief:
-    """The nominal arm with each DH row's lengths (a model file's links) × exp(θ[:n]) and a massless tool
-    offset θ[n:] (m): FK analytic for a DH table (the offset in the last DH frame), MJX's kinematics for a
-    model file (in the site's frame). The MJX model carries the lengths: a massless tool moves no dynamics."""
+    """The nominal arm with each DH row's lengths (a model file's links) × exp(θ): FK analytic for a DH
+    table, MJX's kinematics for a model file."""
     _, base = mjx_arm.build(nominal)
     n = nominal.n
     masses = np.asarray(nominal.link_masses)
 
-    def model(theta, tool=False):
+    def model(theta):
         dtype = base.body_pos.dtype
-        theta = jnp.asarray(theta, dtype)
-        change = mjx_arm.Change.none(n, dtype)
-        if tool:
-            change = change._replace(tool=theta[n:])
-        return mjx_arm.instance(base, nominal, jnp.exp(theta[:n]), jnp.asarray(masses, dtype), change)
+        return mjx_arm.instance(base, nominal, jnp.exp(jnp.asarray(theta, dtype)), jnp.asarray(masses, dtype),
+                                mjx_arm.Change.none(n, dtype))
 
     def fk(theta, q):
         if nominal.model is not None:
-            return mjx_arm.fk(model(theta, tool=True), q).astype(q.dtype)
-        theta = jnp.asarray(theta, q.dtype)
-        return mjx_arm.dh_fk(nominal, q, jnp.exp(theta[:n]), theta[n:])
+            return mjx_arm.fk(model(theta), q).astype(q.dtype)
+        return mjx_arm.dh_fk(nominal, q, jnp.exp(jnp.asarray(theta, q.dtype)))
 
     return mb_.Belief(fk, model)
 
@@ -76,7 +70,7 @@ def belief(nominal: Arm) -> mb_.Belief:
 def calibrating(cfg: ControllerConfig, mb: ModelBasedConfig, cal: CalibratingConfig, nominal: Arm,
                 prim: Primitive, task: TaskConfig = TaskConfig()) -> Controller[State]:
     """The calibrating controller (module docstring), told the nominal arm only."""
-    n, p = nominal.n, nominal.n + 3
+    n = p = nominal.n
     arm = belief(nominal)
     plan_ = mb_.planner(mb, nominal, prim, task, arm)
     sg = jax.lax.stop_gradient
@@ -107,45 +101,40 @@ def calibrating(cfg: ControllerConfig, mb: ModelBasedConfig, cal: CalibratingCon
         del key  # the IK starts are fixed
         theta = jnp.zeros((p,), pose.dtype)
         st = plan_.init(theta, pose)
-        return State(st, theta, jnp.zeros((p, p), pose.dtype), st.q, jnp.zeros((), pose.dtype))
+        return State(st, theta, cal.prior * jnp.eye(p, dtype=pose.dtype), st.q, jnp.zeros((), pose.dtype))
 
     def decide(state: State, pose: Array, target: Array) -> tuple[Array, State, Decision]:
         tau, st, decision, q_hat = plan_.decide(state.theta, state.plan, pose, target)
         return tau, state._replace(plan=st, q_seen=q_hat), decision
 
     def record(state: State, pose_before: Array, tau: Array, pose_after: Array) -> State:
-        """``cal.iterations`` damped Gauss–Newton steps on |θ − θ₀|²_{ρA} + prior·|θ|² + |r(θ)|² from what this
-        primitive showed (θ₀, A: the belief and its information before it, ρ = ``forget``), then
-        A ← ρA + JᵀJ (module docstring). The prior, toward the nominal arm, does not decay: it settles what
-        the poses cannot tell apart (a last link's length from a tool along it)."""
+        """``cal.iterations`` Gauss–Newton steps on |θ − θ₀|²_A + |r(θ)|² from what this primitive showed
+        (θ₀, A: the belief before it), then A ← forget·A + JᵀJ (module docstring)."""
         theta0 = state.theta
         lin = lambda th: jax.jacfwd(residual, has_aux=True)(th, state.q_seen, pose_before, tau, pose_after)
-        eye = jnp.eye(p, dtype=theta0.dtype)
-        past = cal.forget * state.info
 
         def iterate(_, carry):
             theta, _, _ = carry
             jac, r = lin(theta)  # (12, p), (12,)
-            h = past + jac.T @ jac + cal.prior * eye
-            step = jnp.linalg.solve(h + cal.damping * jnp.trace(h) / p * eye,
-                                    past @ (theta - theta0) + cal.prior * theta + jac.T @ r)
+            info = cal.forget * state.info + jac.T @ jac
+            damp = cal.damping * jnp.trace(info) / p * jnp.eye(p, dtype=info.dtype)
+            step = jnp.linalg.solve(info + damp, cal.forget * state.info @ (theta - theta0) + jac.T @ r)
             size = jnp.linalg.norm(step)
             step = step * jnp.minimum(1.0, cal.step_max / jnp.where(size > 0, size, 1.0))
-            ok = jnp.all(jnp.isfinite(step)) & jnp.all(jnp.isfinite(jac))
-            return (jnp.where(ok, theta - step, theta), jnp.where(ok, past + jac.T @ jac, state.info),
-                    jnp.linalg.norm(r))
+            ok = jnp.all(jnp.isfinite(step)) & jnp.all(jnp.isfinite(info))
+            return jnp.where(ok, theta - step, theta), jnp.where(ok, info, state.info), jnp.linalg.norm(r)
 
-        theta, info, error = jax.lax.fori_loop(0, cal.iterations, iterate, (theta0, state.info, state.error))
+        start = (theta0, state.info, state.error)
+        theta, info, error = jax.lax.fori_loop(0, cal.iterations, iterate, start)
         keep = ~state.plan.done & jnp.all(jnp.isfinite(theta))
         return state._replace(theta=jnp.where(keep, theta, theta0), info=jnp.where(keep, info, state.info),
                               error=jnp.where(keep, error, state.error))
 
     def summary(state: State) -> dict[str, Array]:
-        """model_based's residuals on the believed arm, the believed link factors and tool offset, and the
-        last update's miss |r|."""
+        """model_based's residuals on the believed arm, the believed link factors, and the last update's
+        miss |r|."""
         factors = {f"link_factor_{j + 1}": jnp.exp(state.theta[j]) for j in range(n)}
-        tool = {f"tool_{axis}_m": state.theta[n + i] for i, axis in enumerate("xyz")}
-        return {**mb_.summary(state.plan), **factors, **tool, "calibration_miss": state.error}
+        return {**mb_.summary(state.plan), **factors, "calibration_miss": state.error}
 
     def retarget(state: State) -> State:
         """A new target: stop holding; the calibration is kept."""
