@@ -68,3 +68,15 @@ def test_params_missing_a_key_are_refused(diff):
         f({k: v for k, v in params.items() if k != "arm.damping"})
     with pytest.raises(ConfigError, match="horizon"):
         rollout(CFG, 0, WAVES)
+
+
+@pytest.mark.parametrize("preset", ["paper3", "ur5e", "panda", "iiwa14"])
+def test_the_arms_fields_have_finite_gradients_in_every_length(preset):
+    # a link along −x (the UR5e's forearm) or of length 0 (the Panda's coincident joints) once gave NaN
+    import jax
+
+    from kmfdq.sim import arm
+
+    a = arm.Arm(preset=preset)
+    total = lambda s: sum(jnp.sum(v) for v in arm.link_fields(a, s, jnp.asarray(a.link_masses), xp=jnp).values())
+    assert np.all(np.isfinite(jax.grad(total)(jnp.ones(a.n))))
