@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 import kmfdq
 from kmfdq.cli import common as cli
@@ -43,7 +44,7 @@ def main(argv=None) -> dict:
            "ratio_calibrating_over_model_based": best["calibrating"] / best["model_based"]}
     print(json.dumps(out, indent=1))
     if a.out:
-        cli.write_json(a.out, out)
+        cli.write_json(Path(a.out), out)
     return out
 
 

@@ -331,7 +331,7 @@ its diameter (modified DH puts some joints at one point) weighs in as that short
     link = xp.concatenate([body_pos[..., 2:, :], site[..., None, :]], axis=-2)  # (..., n, 3) each to the next
     length2 = xp.sum(link * link, axis=-1)
     some = length2 > 0  # a link of length 0 (joints at one point): its root never taken (finite gradients)
-    safe = xp.sqrt(xp.where(some, length2, 1.0))[..., None]
+    safe = xp.where(some, xp.sqrt(xp.where(some, length2, 1.0)), 1.0)[..., None]  # (divided by a select, as before)
     x_axis = xp.asarray([1.0, 0.0, 0.0], dtype)
     u = xp.where(some[..., None], link / safe, x_axis)
     # principal frame: the shortest rotation taking x to u (π about z when u = −x)
@@ -340,7 +340,7 @@ its diameter (modified DH puts some joints at one point) weighs in as that short
     q2 = xp.sum(q * q, axis=-1)[..., None]
     turn = q2 > 1e-12  # the norm > 1e-6; its square root taken only there, so that gradients stay finite
     flip = xp.asarray([0.0, 0.0, 0.0, 1.0], dtype)
-    iquat = xp.where(turn, q / xp.sqrt(xp.where(turn, q2, 1.0)), flip)
+    iquat = xp.where(turn, q / xp.where(turn, xp.sqrt(xp.where(turn, q2, 1.0)), 1.0), flip)
     ident = xp.broadcast_to(xp.asarray([1.0, 0.0, 0.0, 0.0], dtype), lead + (1, 4))
     zero1 = xp.zeros(lead + (1,), dtype)
     r2 = LINK_RADIUS**2
