@@ -3,8 +3,7 @@
 Outside the pose-only set, as ``model_based`` is: it is told the nominal arm (never a trial's actual one)
 and sees only poses. It plans exactly as ``model_based`` does (IK, inertia, simulated shots), on a
 believed arm with parameters θ, the log of each DH row's length factor (n), starting from the nominal
-arm (θ = 0). After each primitive it asks how well that
-arm predicts what it saw:
+arm (θ = 0). After each primitive it asks how well that arm predicts what it saw:
 
 * the pose fit: q̂ = IK_θ(pose before), and the residual of FK_θ(q̂) against that pose (6);
 * the prediction: the primitive's torque simulated on the believed arm (MJX) from rest at q̂, and the
