@@ -35,8 +35,11 @@ def direction(params: dict, key: str, seed: int = 0) -> dict:
 def value_and_grad(f: Callable, compiler_options: dict | None = None) -> Callable:
     """``params -> ((B,) outcomes, gradient of their sum)``, jitted once for both (the trials are independent,
     so each trial's rows of the gradient are its own); ``compiler_options`` go to ``jax.jit``."""
-    return jax.jit(jax.value_and_grad(lambda p: (jnp.sum(f(p)), f(p)), has_aux=True),
-                   compiler_options=compiler_options)
+    def total(p):
+        y = f(p)  # once: the outcomes are the aux of their sum
+        return jnp.sum(y), y
+
+    return jax.jit(jax.value_and_grad(total, has_aux=True), compiler_options=compiler_options)
 
 
 def check(f: Callable, params: dict, keys=None, eps: float = 1e-6, seed: int = 0,
