@@ -10,9 +10,9 @@ from __future__ import annotations
 
 from typing import Any
 
-import jax
 import numpy as np
 
+from kmfdq.diff import check
 from kmfdq.diff.rollout import ARM_KEYS, rollout
 
 __all__ = ["sensitivity"]
@@ -23,9 +23,8 @@ def sensitivity(cfg: Any, horizon: int, controller=None) -> dict[str, dict[str, 
     elasticities of the final DQdist in each arm parameter (module docstring), and under ``"final"`` the
     trials' final DQdist itself."""
     f, params = rollout(cfg, horizon, controller)
-    grad_fn = jax.jit(jax.value_and_grad(lambda p: f(p).sum()))
-    final = np.asarray(f(params))
-    _, grad = grad_fn(params)
+    (_, final), grad = check.value_and_grad(f)(params)  # one program: the outcomes come with their gradient
+    final = np.asarray(final)
     out = {"final": {"median_abs": np.median(final, keepdims=True), "finite": np.isfinite(final).mean(keepdims=True)}}
     for key in ARM_KEYS:
         e = np.asarray(grad[key]) * np.asarray(params[key])
