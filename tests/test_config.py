@@ -170,3 +170,14 @@ def test_the_shipped_configs_write_out_only_what_differs_from_the_defaults():
                 except config.ConfigError:
                     same = False
                 assert not same, f"{path.relative_to(ROOT)}: {section}.{key} is its default"
+
+
+def test_exponent_floats_are_numbers_in_files_and_sets(tmp_path):
+    # YAML 1.1 (PyYAML's default) reads 1e-3 as a string, which the number check then refused
+    path = tmp_path / "c.yaml"
+    path.write_text("task: {sigma: 2e-2}\nbaselines: {calibrating: {prior: 1E-5}}\ntrials: {n: 4}\n")
+    cfg = config.load(path)
+    assert cfg.task.sigma == 0.02 and cfg.baselines.calibrating.prior == 1e-5 and cfg.trials.n == 4
+    assert isinstance(cfg.trials.n, int)
+    single, axes = config.overrides.parse_sets(["task.sigma=5e-3", "controller.surprise_ratio=1e0,2.5"])
+    assert single == {"task.sigma": 0.005} and axes == {"controller.surprise_ratio": [1.0, 2.5]}

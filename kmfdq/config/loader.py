@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import types
 import typing
 import warnings
@@ -20,7 +21,24 @@ import yaml
 from kmfdq.config.schema import DEPRECATED, SweepConfig, _join
 from kmfdq.errors import ConfigError, check as _check
 
-__all__ = ["from_dict", "load", "coerce", "read", "to_dict", "migrate", "KeyRenamed"]
+__all__ = ["from_dict", "load", "coerce", "read", "parse", "to_dict", "migrate", "KeyRenamed"]
+
+
+class _Loader(yaml.SafeLoader):
+    """PyYAML's safe loader, with YAML 1.2's floats: ``1e-3`` is a number (YAML 1.1 wants ``1.0e-3`` and
+    reads ``1e-3`` as a string, which a config's number check would then refuse)."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?(?:[eE][-+]?[0-9]+)?|\.[0-9_]+(?:[eE][-+]?[0-9]+)?"
+               r"|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$"),
+    list("-+0123456789."))
+
+
+def parse(text) -> Any:
+    """YAML text (or a stream) as data, with :class:`_Loader`'s floats."""
+    return yaml.load(text, Loader=_Loader)
 
 
 class KeyRenamed(FutureWarning):
@@ -137,7 +155,7 @@ def read(path: str | Path) -> dict:
     """A YAML config file's mapping, not yet validated (a file that cannot be read or parsed: ConfigError)."""
     try:
         with open(path) as f:
-            data = yaml.safe_load(f)
+            data = parse(f)
     except FileNotFoundError:
         raise ConfigError(f"config file {path}: no such file") from None
     except IsADirectoryError:

@@ -11,9 +11,7 @@ import dataclasses
 import typing
 from typing import Any
 
-import yaml
-
-from kmfdq.config.loader import renamed
+from kmfdq.config.loader import parse, renamed
 from kmfdq.config.schema import SweepConfig
 from kmfdq.errors import check
 
@@ -48,7 +46,7 @@ def parse_sets(sets: list[str]) -> tuple[dict, dict]:
     for s in sets:
         key, eq, text = s.partition("=")
         check(bool(eq) and bool(key.strip()), f"--set {s}", "KEY=VALUE or KEY=V1,V2,...")
-        values = [yaml.safe_load(v) for v in _split(text)]
+        values = [parse(v) for v in _split(text)]
         check(len(values) > 0, f"--set {key}", "at least one value (null: the derived default)")
         key = renamed(key.strip())
         (axes if len(values) > 1 else overrides)[key] = values if len(values) > 1 else values[0]

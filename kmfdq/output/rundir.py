@@ -13,6 +13,7 @@ import numpy as np
 import yaml
 
 from kmfdq.config import to_dict
+from kmfdq.config.loader import parse as config_parse
 from kmfdq.errors import RunDirError
 
 
@@ -104,7 +105,7 @@ def read(path: Path) -> tuple[dict, dict, dict]:
 def read_config(path: Path) -> dict:
     """A stored config.yaml as a mapping (empty when it holds none)."""
     try:
-        stored = yaml.safe_load(path.read_text())
+        stored = config_parse(path.read_text())
     except (OSError, yaml.YAMLError) as e:
         raise RunDirError(f"{path}: cannot be read ({e})") from None
     return stored if isinstance(stored, dict) else {}
