@@ -8,15 +8,16 @@ from kmfdq.studies import study
 
 from support import SMALL
 
-# Three trials whose arms differ from the nominal one by up to ±30 % per link (model_based keeps the nominal).
-SPREAD = {**SMALL, "trials": {"n": 3, "budget": 30}, "arm": {"link_length_spread": 0.3}}
+# Three trials of the planar arm whose links differ from the nominal ones by up to ±30 % (model_based keeps
+# the nominal); two joints keep the compile of the Jacobian through the MJX primitive small.
+SPREAD = {**SMALL, "trials": {"n": 3, "budget": 30}, "arm": {"preset": "planar2", "link_length_spread": 0.3}}
 
 
 def test_recovers_the_link_lengths_it_was_not_told():
     r = study.run(SPREAD, "calibrating", progress=False)
     a = r.arrays
     true = a["link_scale"]
-    believed = np.stack([a[f"link_factor_{j + 1}"] for j in range(3)], axis=1)
+    believed = np.stack([a[f"link_factor_{j + 1}"] for j in range(2)], axis=1)
     assert np.abs(true - 1).max() > 0.15  # the draws are far from the nominal arm
     assert a["reached"].sum() >= 2, a["done_step"]  # (one long move is torque-limited past 30 primitives)
     np.testing.assert_allclose(believed, true, atol=0.02)

@@ -4,8 +4,8 @@
 the controller's traced settings, their starts and targets in joint angles); ``f(params)`` runs every
 trial for ``horizon`` primitives on the study's own per-trial functions (``harness.rollout.trial_programs``:
 the same decide → primitive → observe → record step, the same stopping rules) and returns each trial's
-final DQdist to its target. ``jax.grad`` and ``jax.jacrev`` of it work; it is jitted, and its trials are
-one vmapped batch with every lane stepping (no lane packing). A study's trial ``i`` is the same draw here
+final DQdist to its target. ``jax.grad`` and ``jax.jacrev`` of it work; the rollout is one jitted program
+(``f(params)`` and ``f(params, trace=True)`` alike), and its trials are one vmapped batch with every lane stepping (no lane packing). A study's trial ``i`` is the same draw here
 (``fold_in(seed, i)``). docs/differentiable.md says where the gradients agree with finite differences and
 where the controller's discrete decisions make the outcome piecewise constant.
 """
@@ -84,10 +84,9 @@ def rollout(cfg: Any, horizon: int, controller: str | Registered | Controller | 
         return base._replace(var=mjx_arm.Variation(p["arm.link_scale"], p["arm.link_masses"]),
                              phys=rollout_.Physics(p["arm.damping"], p["primitive.brake_damping"]), knobs=knobs)
 
-    def run(p: dict, trace: bool = False) -> jax.Array:
-        missing = set(params) - set(p)
-        if missing:
-            raise ConfigError(f"params: missing {sorted(missing)}; expected the keys rollout() returned")
+    @jax.jit
+    def distances(p: dict) -> jax.Array:
+        """(B, horizon + 1): one program for the outcome and its trace."""
         s = setup(p)
         never = jnp.asarray(events_.NEVER, jnp.int32)
         targets = jax.vmap(lambda si, q: mjx_arm.fk(one.model_at(si, never), q))(s, p["trials.q_target"])
@@ -100,7 +99,13 @@ def rollout(cfg: Any, horizon: int, controller: str | Registered | Controller | 
 
         carry, before = jax.lax.scan(body, carry, None, length=horizon)
         final = dq.dist(carry.pose, targets)
-        return jnp.concatenate([before.T, final[:, None]], axis=1) if trace else final
+        return jnp.concatenate([before.T, final[:, None]], axis=1)
 
-    f = jax.jit(run, static_argnames="trace")
+    def f(p: dict, trace: bool = False) -> jax.Array:
+        missing = set(params) - set(p)
+        if missing:
+            raise ConfigError(f"params: missing {sorted(missing)}; expected the keys rollout() returned")
+        d = distances(p)
+        return d if trace else d[:, -1]
+
     return f, params
