@@ -32,6 +32,10 @@ SMALL = {
     "run": {"chunk": 8, "lanes": 8},
 }
 
+# XLA's options for the programs a test calls a few times, checked against native MuJoCo or an independent
+# reference with tolerances far above float32 round-off: XLA's compile time is what counts there.
+FAST_COMPILE = {"xla_backend_optimization_level": 0}
+
 # What a trial's result is: the arrays compared across batches, device counts and entry points.
 TRAJECTORY = ("q_start", "q_target", "link_scale", "link_masses", "target", "final_pose", "steps",
               "control_steps", "done_step", "reason", "reexplored", "dist_trace", "tau_trace", "pose_trace",

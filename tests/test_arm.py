@@ -14,7 +14,7 @@ from kmfdq.sim import mjx_arm, arm
 from kmfdq.algebra import dq, quat
 from kmfdq.sim import primitives as P
 from kmfdq.errors import ConfigError
-from support import native_rollout
+from support import FAST_COMPILE, native_rollout
 
 PARAMS = arm.Arm()
 PRIM = P.Primitive()
@@ -85,7 +85,7 @@ def single(model, traces):
         traces["execute"] += 1
         return P.execute(m, d, tau, prim, dt)
 
-    return jax.jit(mjx_arm.reset), jax.jit(counted, static_argnames=("prim", "dt"))
+    return jax.jit(mjx_arm.reset), jax.jit(counted, static_argnames=("prim", "dt"), compiler_options=FAST_COMPILE)
 
 
 @pytest.fixture(scope="module")
@@ -95,7 +95,7 @@ def batch(model):
     bm, axes = mjx_arm.instances(mx, PARAMS, VARIATION)
     reset = jax.vmap(mjx_arm.reset, in_axes=(axes, 0))
     execute = jax.vmap(P.execute, in_axes=(axes, 0, 0, None, None))
-    run = jax.jit(lambda m, q, t: execute(m, reset(m, q), t, PRIM, PARAMS.timestep))
+    run = jax.jit(lambda m, q, t: execute(m, reset(m, q), t, PRIM, PARAMS.timestep), compiler_options=FAST_COMPILE)
     data = run(bm, jnp.asarray(Q0), jnp.asarray(TAU))
     return bm, data, jax.vmap(mjx_arm.observe)(data)
 

@@ -19,6 +19,8 @@ from kmfdq.sim import mjx_arm, model_file
 from kmfdq.sim import primitives as P
 from kmfdq.sim.arm import Arm
 
+from support import FAST_COMPILE
+
 PRIM = P.Primitive()
 
 
@@ -91,7 +93,8 @@ def test_a_presets_mjcf_read_back_has_the_same_dynamics(tmp_path):
     _, a = mjx_arm.build(dh)
     _, b = mjx_arm.build(loaded)
     dtype = a.body_pos.dtype
-    run = jax.jit(lambda m, q, t: P.execute(m, mjx_arm.reset(m, q), t, PRIM, dh.timestep))
+    run = jax.jit(lambda m, q, t: P.execute(m, mjx_arm.reset(m, q), t, PRIM, dh.timestep),
+                  compiler_options=FAST_COMPILE)
     q0, tau = jnp.asarray([0.3, -0.4, 0.8], dtype), jnp.asarray([4.0, -3.0, 2.0], dtype)
     da, db = run(a, q0, tau), run(b, q0, tau)
     assert float(jnp.max(jnp.abs(da.qpos - q0))) > 0.05

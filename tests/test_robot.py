@@ -14,7 +14,7 @@ from kmfdq.sim.engine import mjx
 from kmfdq.sim import mjx_arm, arm
 from kmfdq.sim import primitives as P
 from kmfdq.sim.arm import DH
-from support import native_rollout
+from support import FAST_COMPILE, native_rollout
 
 PRIM = P.Primitive()
 _ROWS = [DH(0.3, 0.1, 90.0, 20.0), DH(0.4, 0.0, -90.0, -35.0), DH(0.2, 0.15, 45.0, 60.0), DH(0.1, 0.05, 0.0, 10.0)]
@@ -122,7 +122,8 @@ LIMITED = {
 
 @pytest.fixture(scope="module")
 def execute():
-    return jax.jit(lambda m, q, t, dt: P.execute(m, mjx_arm.reset(m, q), t, PRIM, dt), static_argnames="dt")
+    return jax.jit(lambda m, q, t, dt: P.execute(m, mjx_arm.reset(m, q), t, PRIM, dt), static_argnames="dt",
+                   compiler_options=FAST_COMPILE)
 
 
 @pytest.mark.parametrize("name", sorted(arm.PRESETS) + sorted(LIMITED))
@@ -168,7 +169,7 @@ def test_batch_of_differing_arms_matches_each_native_model(execute, record_metri
     bm, axes = mjx_arm.instances(model, a, mjx_arm.Variation(jnp.asarray(scale, dtype), jnp.asarray(masses, dtype)))
     q0, tau = zip(*(_one_primitive(a, seed) for seed in range(4)))
     run = jax.jit(jax.vmap(lambda m, q, t: P.execute(m, mjx_arm.reset(m, q), t, PRIM, a.timestep),
-                           in_axes=(axes, 0, 0)))
+                           in_axes=(axes, 0, 0)), compiler_options=FAST_COMPILE)
     data = run(bm, jnp.asarray(np.stack(q0), dtype), jnp.asarray(np.stack(tau), dtype))
     for i in range(4):
         actual = dataclasses.replace(arm.scaled(a, scale[i]), link_masses=tuple(masses[i]))
