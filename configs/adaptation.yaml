@@ -9,7 +9,7 @@ trials:
   target_high_deg: [180, 150, 150]
 controller:
   memory: 200                 # (the derived default would be 224)
-controllers: [kmfdq, broyden, kmf_linear, model_based]
+controllers: [kmfdq, broyden, kmf_linear, model_based, calibrating]
 scenarios:
   - name: none
   - name: link3_x2                # link 3 twice as long (Kormushev et al. 2015: a 100 % elongation)

@@ -165,7 +165,7 @@ class CalibratingConfig:
     parameters follow the poses it sees by recursive Gauss–Newton."""
 
     prior: float = traced(1e-3)  # information on the nominal arm before any primitive (A₀ = prior·I)
-    forget: float = traced(0.15)  # A ← forget·A + JᵀJ each primitive (< 1: older primitives count less)
+    forget: float = traced(0.02)  # A ← forget·A + JᵀJ each primitive (< 1: older primitives count less)
     damping: float = traced(1e-3)  # Levenberg–Marquardt damping of the θ step, relative to mean(diag A)
     step_max: float = traced(0.3)  # the longest θ step of one Gauss–Newton iteration
     ik_iters: int = 10  # IK iterations of the pose a primitive started from (warm-started)
