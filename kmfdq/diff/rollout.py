@@ -5,9 +5,10 @@ the controller's traced settings, their starts and targets in joint angles); ``f
 trial for ``horizon`` primitives on the study's own per-trial functions (``harness.rollout.trial_programs``:
 the same decide → primitive → observe → record step, the same stopping rules) and returns each trial's
 final DQdist to its target. ``jax.grad`` and ``jax.jacrev`` of it work; the rollout is one jitted program
-(``f(params)`` and ``f(params, trace=True)`` alike), and its trials are one vmapped batch with every lane stepping (no lane packing). A study's trial ``i`` is the same draw here
-(``fold_in(seed, i)``). docs/differentiable.md says where the gradients agree with finite differences and
-where the controller's discrete decisions make the outcome piecewise constant.
+(``f(params)`` and ``f(params, trace=True)`` alike), and its trials are one vmapped batch with every lane
+stepping (no lane packing). A study's trial ``i`` is the same draw here (``fold_in(seed, i)``).
+docs/differentiable.md says where the gradients agree with finite differences and where the controller's
+discrete decisions make the outcome piecewise constant.
 """
 
 from __future__ import annotations
