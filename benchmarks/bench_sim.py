@@ -7,7 +7,8 @@ random starts (|tau_j| up to each joint's limit); MJX is a jitted, vmapped lax.s
 compilation, best of --repeats, interleaved with the native runs), native is mujoco.rollout with 2 threads on the
 same time step, controls and step count.  ``mjx+flags`` also disables constraint/sensor/warm-start work
 (irrelevant here: the arm has no constraints, so mjx.forward skips the solver either way).
-``execute`` is kmfdq.sim.primitives.execute (wave + damping brake) vmapped.  Env-steps per CPU-second
+``execute`` is kmfdq.sim.primitives.execute (wave + damping brake) vmapped, on the model as built (a sparse
+joint-space inertia) and with MJX's dense default (``execute dense M``).  Env-steps per CPU-second
 (process CPU time, all threads) are printed too: steadier than wall time on a shared machine, and
 they show that XLA runs the MJX batch on about one core while the rollout uses two.
 
@@ -110,6 +111,7 @@ def no_while_in_step(model):
 def throughput(params, prim, batches, repeats, key):
     """Env-steps/s of MJX (as built, with extra disable flags, and execute) and of native rollout per batch size."""
     mj_model, model = mjx_arm.build(params)
+    dense = model.replace(opt=model.opt.replace(jacobian=mjx.JacobianType.DENSE))  # MJX's default below 60 joints
     factor, _ = P.schedule(prim, params.timestep)
     n = len(factor)
     flags = mjx.DisableBit.CONSTRAINT | mjx.DisableBit.SENSOR | mjx.DisableBit.WARMSTART
@@ -124,6 +126,7 @@ def throughput(params, prim, batches, repeats, key):
                 "mjx": mjx_rollout_fn(model, factor),
                 "mjx+flags": mjx_rollout_fn(flagged, factor),
                 "execute": mjx_execute_fn(model, prim, params.timestep),
+                "execute dense M": mjx_execute_fn(dense, prim, params.timestep),
             }
             compile_s, outs = {}, {}
             for name, fn in fns.items():
@@ -159,6 +162,7 @@ def throughput(params, prim, batches, repeats, key):
                     steps_per_cpu_s=rate_cpu,
                     native_over_mjx=rate["native"] / rate["mjx"],
                     native_over_mjx_flags=rate["native"] / rate["mjx+flags"],
+                    execute_sparse_over_dense=rate["execute"] / rate["execute dense M"],
                     compile_s=compile_s,
                     max_qpos_diff_mjx_native=float(np.abs(outs["mjx"] - native_qpos).max()),
                 )
@@ -166,7 +170,8 @@ def throughput(params, prim, batches, repeats, key):
             r = rows[-1]
             print(
                 f"B={batch:5d}  mjx {rate['mjx']:>10,.0f}  mjx+flags {rate['mjx+flags']:>10,.0f}  "
-                f"execute {rate['execute']:>10,.0f}  native(2 thr) {rate['native']:>10,.0f} env-steps/s  "
+                f"execute {rate['execute']:>10,.0f} (dense M {rate['execute dense M']:>10,.0f})  "
+                f"native(2 thr) {rate['native']:>10,.0f} env-steps/s  "
                 f"native/mjx {r['native_over_mjx']:.2f}  |dq| {r['max_qpos_diff_mjx_native']:.1e}  "
                 f"(compile {compile_s['mjx']:.0f} s)\n"
                 f"         per CPU-second: mjx {rate_cpu['mjx']:>10,.0f}  native {rate_cpu['native']:>10,.0f}"

@@ -34,6 +34,7 @@ __all__ = [
     "fk",
     "dh_fk",
     "dh_fk_matrix",
+    "mass_diagonal",
     "native_mass_diagonal",
 ]
 
@@ -123,12 +124,23 @@ def _cast_floats(tree, dtype):
 
 def build(arm: Arm = Arm(), dtype=None) -> tuple[mujoco.MjModel, mjx.Model]:
     """Compiles mjcf(arm) (an arm from a model file: the file, ``model_file.compiled``) with MuJoCo and puts
-    it on MJX, floats cast to dtype (default: JAX's float, float32)."""
+    it on MJX with a sparse joint-space inertia, floats cast to dtype (default: JAX's float, float32)."""
     mj_model = model_file.compiled(arm) if arm.model is not None else mujoco.MjModel.from_xml_string(mjcf(arm))
+    # MJX's joint-space inertia in MuJoCo's sparse (CSR) layout: 1.2-1.3x faster steps on the CPU than its
+    # dense default below 60 joints (docs/performance.md); native MuJoCo's physics is the same either way.
+    mj_model.opt.jacobian = mujoco.mjtJacobian.mjJAC_SPARSE
     dtype = jax.dtypes.canonicalize_dtype(jnp.float64 if dtype is None else dtype)
     # on this process's first device: MJX's default is the group's first, another process's under jax.distributed
     mjx_model = _cast_floats(mjx.put_model(mj_model, device=jax.local_devices()[0]), dtype)
     return mj_model, mjx_model
+
+
+def mass_diagonal(model: mjx.Model, data: mjx.Data) -> jax.Array:
+    """The diagonal M_jj (nv,) of MJX's joint-space inertia at ``data``'s state, dense or sparse (the last
+    entry of each row of the lower-triangular CSR ``M``, as MuJoCo stores it)."""
+    if data.M.ndim == 2:
+        return jnp.diagonal(data.M)
+    return data.M[model.M_rowadr + model.M_rownnz - 1]
 
 
 def native_mass_diagonal(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:

@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from kmfdq.sim.engine import mjx
+from kmfdq.sim import mjx_arm
 
 from kmfdq.sim.settings import Primitive  # the one type of a primitive's timing: the config section ``primitive:``
 
@@ -100,7 +101,7 @@ def execute(model: mjx.Model, data: mjx.Data, tau, prim: Primitive, dt: float,
 
     def step(d, x):
         f, brake = x
-        braked = jnp.maximum(floor, prim.brake_rate * jnp.diagonal(d.M).astype(floor.dtype))  # M at d's state
+        braked = jnp.maximum(floor, prim.brake_rate * mjx_arm.mass_diagonal(model, d).astype(floor.dtype))  # M at d's state
         m = model.replace(dof_damping=jnp.where(brake, braked, normal))
         ctrl = f * tau if act is None else jnp.clip(act.hold + f * tau, lo, hi)
         d = d.replace(ctrl=ctrl.astype(d.ctrl.dtype))
