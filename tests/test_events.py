@@ -159,8 +159,14 @@ def test_success_is_judged_on_the_true_pose(changed):
     assert ev["explored_after_change_mean"] >= 0 and np.all(a["explored_after"] <= a["steps"])
 
 
-def test_a_trial_runs_as_without_its_event_up_to_the_event():
-    base = study.run(cfg_of(SMALL), progress=False).arrays
+@pytest.fixture(scope="module")
+def plain():
+    """SMALL without events, run once for the tests that compare against it."""
+    return study.run(cfg_of(SMALL), progress=False)
+
+
+def test_a_trial_runs_as_without_its_event_up_to_the_event(plain):
+    base = plain.arrays
     payload = study.run(cfg_of(PAYLOAD), progress=False).arrays
     np.testing.assert_array_equal(payload["target"], base["target"])  # a payload does not move targets
     s = PAYLOAD_AT
@@ -177,7 +183,7 @@ def test_a_trial_runs_as_without_its_event_up_to_the_event():
     moved = np.abs(payload["pose_trace"][ran, s] - base["pose_trace"][ran, s]).max(axis=-1)
     print(f"before the event ≤ {before:.2g}; after primitive {s}: ≥ {moved.min():.2g}")
     assert np.all(moved > 10 * before + 1e-5), (moved, before)  # primitive s ran on the heavier arm
-    assert "events" not in study.run(cfg_of(SMALL), progress=False).metrics
+    assert "events" not in plain.metrics
 
 
 ADAPT = {**{k: v for k, v in PAYLOAD.items() if k != "events"}, "controllers": ["kmfdq"],
@@ -202,7 +208,7 @@ def test_bad_adaptation_config_names_the_key(change, key, expected):
     assert str(e.value).startswith(key + ":") and expected in str(e.value), str(e.value)
 
 
-def test_adaptation_cli_writes_every_scenario_and_controller(tmp_path):
+def test_adaptation_cli_writes_every_scenario_and_controller(tmp_path, plain):
 
     import yaml
 
@@ -217,8 +223,7 @@ def test_adaptation_cli_writes_every_scenario_and_controller(tmp_path):
         assert (out / name).is_file(), name
     assert set(m) == {"none", "payload"} and set(m["none"]) == {"kmfdq"}
     assert "events" in m["payload"]["kmfdq"] and "events" not in m["none"]["kmfdq"]
-    plain = study.run(cfg_of(SMALL), progress=False).metrics
-    assert m["none"]["kmfdq"]["success_rate"] == plain["success_rate"]
-    assert m["none"]["kmfdq"]["steps_median"] == plain["steps_median"]
+    assert m["none"]["kmfdq"]["success_rate"] == plain.metrics["success_rate"]
+    assert m["none"]["kmfdq"]["steps_median"] == plain.metrics["steps_median"]
     table = (out / "adaptation.md").read_text().splitlines()
     assert len(table) == 4 and table[3].startswith("| payload | kmfdq |")
