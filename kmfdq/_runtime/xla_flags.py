@@ -12,13 +12,13 @@ MJX's steps of the 6- and 7-joint arms run orders of magnitude slower, the paper
 (``--xla_cpu_use_fusion_emitters=true`` in XLA_FLAGS) wins.
 
 ``--host-devices N``: split a CPU host into N XLA devices; by default one fewer than the cores (at
-least one). Why not one per core: XLA runs each CPU device's program on its intra-op thread pool,
-one thread per core, and the batched LAPACK kernels that MJX (Cholesky of the mass matrix) and DQreg
-(eigh, solve) call every step split their batch over that same pool and wait for it. With as many
-devices as pool threads, both threads can wait at once for work that no thread is left to run: a
-study on 2 devices on this 2-core machine hung so, at 0 % CPU, both pool threads in
-``ParallelBatchMap``'s wait inside ``lapack_ssyevd_ffi`` (gdb). With fewer devices than threads, one
-thread is always free. Asking for more (``--host-devices 2`` on 2 cores) still works, at that risk.
+least one). Why not one per core: XLA runs each CPU device's program on its intra-op thread pool (one
+thread per core, or ``PJRT_NPROC``), and the batched LAPACK kernels that DQreg calls every step (eigh,
+solve) split their batch over that same pool and wait for it. With as many devices as pool threads,
+both threads can wait at once for work that no thread is left to run: a study on 2 devices on a 2-core
+CPU hung so, at 0 % CPU, both pool threads in ``ParallelBatchMap``'s wait inside
+``lapack_ssyevd_ffi`` (gdb). With fewer devices than threads, one thread is always free. Asking for
+more (``--host-devices 2`` on 2 cores) still works, at that risk (docs/performance.md).
 
 XLA fixes the CPU device count when JAX starts, so ``apply`` runs before ``import jax`` (this
 module imports nothing of JAX). The trial axis of a sweep is split over every device, so N devices
