@@ -132,9 +132,11 @@ def test_mjx_matches_native_primitive(name, execute, record_metric):
     _, model = mjx_arm.build(a)
     q0, tau = _one_primitive(a, seed=len(name))
     data = execute(model, jnp.asarray(q0, model.body_pos.dtype), jnp.asarray(tau, model.body_pos.dtype), a.timestep)
-    _, d = native_rollout(a, q0, tau, PRIM)
+    m, d = native_rollout(a, q0, tau, PRIM)
     moved = np.abs(d.qpos - q0).max()
     assert moved > 0.05, moved  # the primitive did move the arm
+    # M_jj, which the brake reads, from MJX's sparse layout as from native MuJoCo (both at the last step)
+    np.testing.assert_allclose(mjx_arm.mass_diagonal(model, data), mjx_arm.native_mass_diagonal(m, d), rtol=1e-3)
     dq_ = np.abs(np.asarray(data.qpos) - d.qpos).max()
     pos = np.abs(np.asarray(data.site_xpos[0]) - d.site_xpos[0]).max()
     rot = rotation_angle(np.asarray(data.site_xmat[0], np.float64).reshape(3, 3), d.site_xmat[0].reshape(3, 3))

@@ -126,8 +126,8 @@ def build(arm: Arm = Arm(), dtype=None) -> tuple[mujoco.MjModel, mjx.Model]:
     """Compiles mjcf(arm) (an arm from a model file: the file, ``model_file.compiled``) with MuJoCo and puts
     it on MJX with a sparse joint-space inertia, floats cast to dtype (default: JAX's float, float32)."""
     mj_model = model_file.compiled(arm) if arm.model is not None else mujoco.MjModel.from_xml_string(mjcf(arm))
-    # MJX's joint-space inertia in MuJoCo's sparse (CSR) layout: 1.2-1.3x faster steps on the CPU than its
-    # dense default below 60 joints (docs/performance.md); native MuJoCo's physics is the same either way.
+    # MJX's joint-space inertia in MuJoCo's sparse (CSR) layout: a 6- or 7-joint arm's steps 1.2x faster on the
+    # CPU than with its dense default below 60 joints (docs/performance.md); native MuJoCo's physics is the same.
     mj_model.opt.jacobian = mujoco.mjtJacobian.mjJAC_SPARSE
     dtype = jax.dtypes.canonicalize_dtype(jnp.float64 if dtype is None else dtype)
     # on this process's first device: MJX's default is the group's first, another process's under jax.distributed

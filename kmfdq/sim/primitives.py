@@ -101,7 +101,8 @@ def execute(model: mjx.Model, data: mjx.Data, tau, prim: Primitive, dt: float,
 
     def step(d, x):
         f, brake = x
-        braked = jnp.maximum(floor, prim.brake_rate * mjx_arm.mass_diagonal(model, d).astype(floor.dtype))  # M at d's state
+        m_jj = mjx_arm.mass_diagonal(model, d).astype(floor.dtype)  # M at d's state
+        braked = jnp.maximum(floor, prim.brake_rate * m_jj)
         m = model.replace(dof_damping=jnp.where(brake, braked, normal))
         ctrl = f * tau if act is None else jnp.clip(act.hold + f * tau, lo, hi)
         d = d.replace(ctrl=ctrl.astype(d.ctrl.dtype))
