@@ -273,8 +273,9 @@ def test_sharded_over_two_devices_gives_the_same_results(hundred):
     # Every trial is drawn, started and aimed where it would be on one device, and explores alike.
     for key in ("q_start", "q_target", "target"):
         np.testing.assert_array_equal(two[key], one[key], err_msg=key)
+    # The same draws: the exploration's scale follows the moves it has seen, so equal up to round-off.
     explore = cfg["controller"]["initial_explore"]
-    np.testing.assert_array_equal(two["tau_trace"][:, :explore], one["tau_trace"][:, :explore])
+    np.testing.assert_allclose(two["tau_trace"][:, :explore], one["tau_trace"][:, :explore], rtol=1e-5, atol=1e-6)
     # XLA compiles the 2-partition program apart from the 1-device one, so the two differ at float32
     # round-off (docs/reproducibility.md), which DQreg's stopping test and the closed loop grow: the
     # first regressed torques agree to 1e-4 of the 10 N·m limit but where the stopping test flips (on
