@@ -200,6 +200,28 @@ def test_importing_kmfdq_sets_no_xla_flag_and_a_study_sets_it_before_jax_starts(
     assert p.stdout.split() == expected
 
 
+ENTRY_PROBE = """import os
+import kmfdq
+for name in ("run", "grid", "compare", "adaptation"):
+    os.environ.pop("XLA_FLAGS", None)
+    try:
+        getattr(kmfdq, name)({"no_such_key": 1})
+    except kmfdq.errors.ConfigError:
+        pass
+    print(name, repr(os.environ.get("XLA_FLAGS", "")))
+"""
+
+
+def test_every_study_entry_point_sets_the_flag_before_jax_starts():
+    # (kmfdq.grid ran with the emitters on once: it reaches the sweep without kmfdq.run's line.)
+    clean = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "KMFDQ_XLA_FLAGS")}
+    p = subprocess.run([sys.executable, "-c", ENTRY_PROBE], cwd=ROOT, capture_output=True, text=True, timeout=120,
+                       env=clean)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.splitlines() == [f"{n} '--xla_cpu_use_fusion_emitters=false'"
+                                     for n in ("run", "grid", "compare", "adaptation")]
+
+
 def test_a_study_after_jax_started_leaves_the_flags_alone():
     code = ("import os, jax; jax.numpy.zeros(1).block_until_ready()\n"
             "from kmfdq._runtime import xla_flags\n"

@@ -12,6 +12,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from kmfdq._runtime import xla_flags
 from kmfdq.config import AdaptationConfig, CompareConfig, SweepConfig
 from kmfdq.errors import RunDirError
 from kmfdq.harness import checkpoint, sweep
@@ -28,6 +29,7 @@ def compare(cfg_or_path: Any, out: str | Path | None = None, progress: bool = Tr
     ``compare.md`` (a table) and ``compare.png`` (fraction reached vs primitives spent). ``resume``
     continues an unfinished ``out`` made by the same config (module docstring).
     """
+    xla_flags.apply_if_unstarted()
     cfg = load(cfg_or_path, CompareConfig)
     study = cfg.study()
     for name in cfg.controllers:  # before the output directory: a study too large leaves nothing behind
@@ -56,6 +58,7 @@ def adaptation(cfg_or_path: Any, out: str | Path | None = None, progress: bool =
     primitive per scenario, median and quartiles per controller, the change marked). ``resume``
     continues an unfinished ``out`` made by the same config (module docstring).
     """
+    xla_flags.apply_if_unstarted()
     cfg = load(cfg_or_path, AdaptationConfig)
     for sc in cfg.scenarios:  # before the output directory: a study too large leaves nothing behind
         for name in cfg.controllers:

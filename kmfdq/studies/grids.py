@@ -24,6 +24,7 @@ import re
 from pathlib import Path
 from typing import Any
 
+from kmfdq._runtime import xla_flags
 from kmfdq.config import SweepConfig, loader
 from kmfdq.config.loader import renamed
 from kmfdq.config.keys import ProgramKey
@@ -122,6 +123,7 @@ def grid(cfg_or_path: Any, sets: list[str] | None = None, controller: str | Regi
     ``out/cells/<cell id>/`` run directories, ``grid.json`` (cell id → settings and metrics),
     ``grid.md`` (a table) and ``grid.png``.
     """
+    xla_flags.apply_if_unstarted()
     data = _mapping(cfg_or_path)
     all_cells = cells(data, sets)
     ctrl = registry.resolve(controller)
