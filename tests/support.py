@@ -92,3 +92,36 @@ def native_rollout(params, qpos, tau, prim):
     m.dof_damping[:] = normal
     mujoco.mj_forward(m, d)  # as execute does: site poses of the final qpos
     return m, d
+
+
+def lapack_calls(cfg, controller) -> dict[str, list[str]]:
+    """The LAPACK kernels (custom calls) in a study's chunk, start and summary programs, as {program: names}
+    with the empty ones left out, for ``controller`` (a registered name, or a Controller as
+    ``sweep.programs`` takes it) on ``cfg`` (a SweepConfig or its dict). Lowered, not compiled; after a study
+    of the same programs in this process the trace is reused."""
+    from kmfdq import config
+    from kmfdq.controllers import registry
+    from kmfdq.harness import family, prefetch, rollout, sweep
+
+    cfg = cfg if isinstance(cfg, config.SweepConfig) else config.from_dict(config.SweepConfig, cfg)
+    if isinstance(controller, str):
+        spec = registry.get(controller)
+        fam = family.family(spec, cfg)
+        ro = sweep.programs(cfg, fam, spec)
+        knobs = [family.knobs(fam, cfg)[k] for k in fam.knobs]
+    else:
+        ro, knobs = sweep.programs(cfg, controller), []
+    dtype, b = ambient_dtype(), cfg.run.lanes
+    setup = rollout.nominal_setup(cfg.arm, b, 1, dtype)._replace(
+        sigma=jnp.full((b,), cfg.task.sigma, dtype), knobs=jnp.tile(jnp.asarray(knobs, dtype).reshape(1, -1), (b, 1)))
+    spec_of = lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype)  # noqa: E731
+    args = jax.tree.map(spec_of, (setup, jnp.zeros((b, cfg.arm.n), dtype), jax.random.split(jax.random.key(0), b)))
+    carry = jax.eval_shape(getattr(ro.start, "jitted", ro.start), *args)
+    block = jax.tree.map(prefetch._lanes(ro, b), (setup, jax.ShapeDtypeStruct((b, 8), dtype), carry))
+    jitted = lambda f: getattr(f, "jitted", f)  # noqa: E731  (a named controller's programs are stored)
+    texts = {"run_chunk": jitted(ro.run_chunk).lower(*block).as_text(),
+             "start": jitted(ro.start).lower(*args).as_text(),
+             "summary": jitted(ro.summary).lower(block[0], block[2].cstate).as_text()}
+    found = {k: sorted({w.split("(")[0] for w in t.replace('"', " ").split() if "lapack_" in w})
+             for k, t in texts.items()}
+    return {k: v for k, v in found.items() if v}

@@ -6,7 +6,7 @@ import numpy as np
 from kmfdq.controllers import registry
 from kmfdq.studies import study
 
-from support import SMALL
+from support import SMALL, lapack_calls
 
 # Three trials of the planar arm whose links differ from the nominal ones by up to ±30 % (model_based keeps
 # the nominal); two joints keep the compile of the Jacobian through the MJX primitive small.
@@ -23,3 +23,4 @@ def test_recovers_the_link_lengths_it_was_not_told():
     np.testing.assert_allclose(believed, true, atol=0.02)
     assert np.all(a["ik_residual"] < 6e-3)  # the believed arm explains the final pose (nominal: up to 0.1)
     assert registry.get("calibrating").knows_arm
+    assert not lapack_calls(SPREAD, "calibrating")  # its Gauss-Newton and IK solves too (kmfdq.algebra.spd)

@@ -11,7 +11,7 @@ import yaml
 from kmfdq import config, errors
 from kmfdq.harness import checkpoint, results, sweep
 from kmfdq.studies import comparison, study
-from support import SMALL, TRAJECTORY
+from support import SMALL, TRAJECTORY, lapack_calls
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -38,6 +38,8 @@ def test_compare_runs_each_controller_on_identical_trials(tmp_path):
         assert r.metrics["success_rate_control_steps"] > 0, name
     for key in TRAJECTORY:
         np.testing.assert_array_equal(runs["kmfdq"].arrays[key], r8[key], err_msg=key)
+    for name in names:  # no LAPACK kernel in their programs, so two CPU devices cannot deadlock in one
+        assert not lapack_calls(SMALL, name), name
 
 
 def test_unknown_controller_is_a_config_error_naming_the_key(tmp_path):

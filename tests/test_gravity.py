@@ -17,7 +17,7 @@ from kmfdq.controllers.contract import Actuation
 from kmfdq.controllers.kmf_dq import from_tangent, kmfdq
 from kmfdq.sim.arm import Arm
 
-from support import ambient_dtype
+from support import ambient_dtype, lapack_calls
 
 PAPER = Arm(preset="paper3", gravity=True)
 PRIM = Primitive()
@@ -195,6 +195,7 @@ def test_on_the_mjx_arm_the_looks_find_the_gravity_torque_without_the_model():
     hold = np.asarray(carry.cstate.holding.hold)
     np.testing.assert_allclose(hold, g, atol=0.01 * 10.0)
     np.testing.assert_allclose(hold[:, 2], g[:, 2], atol=0.03)
+    assert not lapack_calls(cfg, ctrl)  # the hold's least squares too (kmfdq.algebra.spd)
 
 
 def test_rest_metrics_count_only_reached_poses_still_within_sigma():

@@ -19,7 +19,7 @@ from kmfdq.studies import study
 from kmfdq.controllers import model_based as mb
 from kmfdq.config import SweepConfig
 
-from support import SMALL, ambient_dtype  # the harness tests' small study: shared programs
+from support import SMALL, ambient_dtype, lapack_calls  # the harness tests' small study: shared programs
 
 CFG = config.from_dict(SweepConfig, SMALL)
 TAU_MAX = CFG.arm.torque_limit[0]  # the same on every joint
@@ -120,3 +120,4 @@ def test_small_study_reaches_most_targets():
     assert np.all(a["final_dist"][a["reached"]] < CFG.task.sigma)
     assert r.metrics["failures"]["nan"] == 0
     assert set(r.metrics["summary"]) == {"ik_residual", "goal_residual"}
+    assert not lapack_calls(SMALL, "model_based")  # its IK's solves too (kmfdq.algebra.spd)

@@ -82,7 +82,7 @@ import jax.numpy as jnp
 import optax
 from jax import lax
 
-from kmfdq.algebra import dq, quat
+from kmfdq.algebra import dq, quat, spd
 
 Array = jnp.ndarray
 
@@ -111,7 +111,7 @@ def ridge_solve(g: Array, rhs: Array, ridge: float = 1e-6) -> Array:
     """(g + λI)⁻¹·rhs for a Gram matrix g (n, n), λ = ridge·tr(g)/n: finite when g is singular."""
     n = g.shape[-1]
     lam = ridge * jnp.trace(g) / n + jnp.finfo(g.dtype).tiny / jnp.finfo(g.dtype).eps
-    return jnp.linalg.solve(g + lam * jnp.eye(n, dtype=g.dtype), rhs)
+    return spd.cho_solve(g + lam * jnp.eye(n, dtype=g.dtype), rhs)
 
 
 def lstsq(a: Array, y: Array, ridge: float = 1e-6) -> Array:
@@ -137,7 +137,7 @@ def initial_guess(q_d: Array, Q: Array) -> Array:
     # (inf or NaN in float32). There, a ridge of √eps gives the minimum-norm fit to within √eps.
     ridge = _RIDGE if k <= 6 else max(_RIDGE, math.sqrt(float(eps)))
     lam = ridge * jnp.trace(g) / k + jnp.finfo(g.dtype).tiny / eps
-    return jnp.linalg.solve(g + lam * jnp.eye(k, dtype=g.dtype), psi.T @ y)
+    return spd.cho_solve(g + lam * jnp.eye(k, dtype=g.dtype), psi.T @ y)
 
 
 def _bound_rows(A: Array, tau: Array) -> tuple[Array, Array, Array]:
@@ -247,10 +247,10 @@ def _setup(q_d, Q, w_start):
     eps, tiny = jnp.finfo(dtype).eps, jnp.finfo(dtype).tiny
     f = _objective_loop(q_d, Q)
     psi = tangent(Q)
-    sig, V = jnp.linalg.eigh(2 * psi @ psi.T)
-    sig_max = jnp.maximum(jnp.max(sig), tiny / eps)
-    sig = jnp.maximum(sig, _PRECOND_FLOOR[jnp.dtype(dtype).itemsize] * sig_max)
-    P = (V / jnp.sqrt(sig)) @ V.T
+    h = 2 * psi @ psi.T
+    k = h.shape[-1]
+    floor = _PRECOND_FLOOR[jnp.dtype(dtype).itemsize] * jnp.maximum(jnp.trace(h), tiny / eps)
+    P = spd.inv_cholesky_t(h + floor * jnp.eye(k, dtype=dtype))
 
     def L(z):
         return f(w_start + P @ z)

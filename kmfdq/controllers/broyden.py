@@ -18,7 +18,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from kmfdq.algebra import dq
+from kmfdq.algebra import dq, spd
 from kmfdq.algebra.regression import ridge_solve, tangent
 from kmfdq.controllers.contract import Controller, Decision
 from kmfdq.controllers.kmf_dq import limits, subgoal
@@ -95,9 +95,12 @@ def broyden(cfg: ControllerConfig, bcfg: BroydenConfig, n_joints: int, tau_max,
         return jax.tree.map(lambda new, old: jnp.where(frozen, old, new), recorded, state)
 
     def summary(state: State) -> dict[str, Array]:
-        """The condition number of the final Ĵ (large: the estimate lost a direction)."""
-        s = jnp.linalg.svd(state.jac, compute_uv=False)
-        return {"jacobian_cond": s[0] / jnp.maximum(s[-1], jnp.finfo(s.dtype).tiny)}
+        """The condition number of the final Ĵ (large: the estimate lost a direction): √(λmax/λmin) of its
+        smaller Gram matrix, by power iteration (no LAPACK call in a study's programs: kmfdq.algebra.spd)."""
+        jac = state.jac
+        gram = jac @ jac.T if jac.shape[0] < jac.shape[1] else jac.T @ jac
+        lo, hi = spd.extreme_eigenvalues(gram)
+        return {"jacobian_cond": jnp.sqrt(hi / jnp.maximum(lo, jnp.finfo(lo.dtype).tiny))}
 
     def retarget(state: State) -> State:
         return state._replace(done=jnp.zeros_like(state.done), within=jnp.zeros_like(state.within))

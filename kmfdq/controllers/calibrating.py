@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from kmfdq.algebra import dq
+from kmfdq.algebra import dq, spd
 from kmfdq.algebra.regression import tangent
 from kmfdq.controllers import model_based as mb_
 from kmfdq.controllers.contract import Controller, Decision
@@ -82,7 +82,7 @@ def calibrating(cfg: ControllerConfig, mb: ModelBasedConfig, cal: CalibratingCon
         jac = jax.jacfwd(err)(q_hat, sg(theta))
         g = jac.T @ jac
         g = g + (1e-6 * jnp.trace(g) / n + jnp.finfo(g.dtype).tiny / jnp.finfo(g.dtype).eps) * jnp.eye(n, dtype=g.dtype)
-        delta = jnp.linalg.solve(g, jac.T @ err(q_hat, theta))
+        delta = spd.cho_solve(g, jac.T @ err(q_hat, theta))
         return q_hat - (delta - sg(delta))
 
     def residual(theta, q0, before, tau, after):
@@ -117,7 +117,7 @@ def calibrating(cfg: ControllerConfig, mb: ModelBasedConfig, cal: CalibratingCon
             jac, r = lin(theta)  # (12, p), (12,)
             info = cal.forget * state.info + jac.T @ jac
             damp = cal.damping * jnp.trace(info) / p * jnp.eye(p, dtype=info.dtype)
-            step = jnp.linalg.solve(info + damp, cal.forget * state.info @ (theta - theta0) + jac.T @ r)
+            step = spd.cho_solve(info + damp, cal.forget * state.info @ (theta - theta0) + jac.T @ r)
             size = jnp.linalg.norm(step)
             step = step * jnp.minimum(1.0, cal.step_max / jnp.where(size > 0, size, 1.0))
             ok = jnp.all(jnp.isfinite(step)) & jnp.all(jnp.isfinite(info))

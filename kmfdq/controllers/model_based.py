@@ -28,7 +28,7 @@ import numpy as np
 from kmfdq.sim.engine import mjx
 
 from kmfdq.sim import mjx_arm, primitives
-from kmfdq.algebra import dq
+from kmfdq.algebra import dq, spd
 from kmfdq.controllers.contract import Controller, Decision
 from kmfdq.controllers.settings import ControllerConfig, ModelBasedConfig, TaskConfig
 from kmfdq.controllers.task import hold
@@ -71,7 +71,7 @@ def ik(fk, pose: Array, q0: Array, iters: int) -> tuple[Array, Array]:
         jac, e = jax.jacfwd(error, has_aux=True)(q)
         g = jac.T @ jac
         mu = lam * jnp.trace(g) / n + jnp.finfo(q.dtype).tiny / jnp.finfo(q.dtype).eps
-        q_new = q - jnp.linalg.solve(g + mu * eye, jac.T @ e)
+        q_new = q - spd.cho_solve(g + mu * eye, jac.T @ e)
         e_new = error(q_new)[0]
         better = jnp.all(jnp.isfinite(q_new)) & (e_new @ e_new < e @ e)
         # Accepted: trust the Gauss-Newton model more; rejected: damp harder (bounded both ways).
