@@ -25,8 +25,9 @@ closer in most problems, its median initial residual about half the other's). Th
 
 Solver. One ``lax.while_loop`` of at most ``max_iter`` iterations (:func:`_solve`) serves free and
 torque-bounded problems: optax's ``scale_by_lbfgs`` and zoom line search (the parts of
-``optax.lbfgs``), in preconditioned coordinates w = w_start + P·z with P = (2ΨᵀΨ)^(-1/2) (the tangent
-model's Hessian; eigenvalues clamped at 1e-5·max in float32, 1e-9·max in float64). In z the Hessian
+``optax.lbfgs``), in preconditioned coordinates w = w_start + P·z with P = L⁻ᵀ, L·Lᵀ = H + δI the
+Cholesky factor of the tangent model's Hessian H = 2ΨᵀΨ (δ = 1e-5·tr H in float32, 1e-9·tr H in float64,
+so rank-deficient Ψ stays finite; no LAPACK call, ``kmfdq.algebra.spd``). In z the Hessian
 is ≈ I: the first L-BFGS step is a Newton step from the guess and the line search nearly always
 accepts the unit step. The loop evaluates dist² in a lean closed form (:func:`_objective_loop`,
 equal to ``dq.dist_sq(q_d, dq.lc(Q, w))`` to round-off). The value and gradient at the current point
@@ -239,8 +240,8 @@ def _select(pred, a, b):
 def _setup(q_d, Q, w_start):
     """The objective in preconditioned coordinates: (L(z), P) with w = w_start + P·z.
 
-    P = (2ΨᵀΨ)^(-1/2) from the tangent model's Hessian, eigenvalues clamped at _PRECOND_FLOOR·max
-    so rank-deficient Ψ stays finite. In z the Hessian is ≈ I, so L-BFGS's first step is a Newton
+    P = L⁻ᵀ with L·Lᵀ = H + δI, H = 2ΨᵀΨ the tangent model's Hessian and δ = _PRECOND_FLOOR·tr H, so
+    rank-deficient Ψ stays finite (Pᵀ(H + δI)P = I: any such P preconditions alike). In z the Hessian is ≈ I, so L-BFGS's first step is a Newton
     step, its line search accepts unit steps, and ½|∇_z L|² estimates the decrease still available.
     """
     dtype = Q.dtype
