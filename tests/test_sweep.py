@@ -52,7 +52,9 @@ def test_small_sweep_writes_a_run_directory(small_run):
     reached = a["reached"]
     assert np.all(a["final_dist"][reached] < 0.01)
     assert np.all((a["control_steps"][~reached] >= 30) | (a["reason"][~reached] == 2))
-    assert reached.sum() >= 4, "most small trials should reach their target within 30 control steps"
+    # SMALL reaches 73 % of its trials within 30 control steps (282 of 384 over seeds 3-6); which of these
+    # eight do moves with float32 round-off (3 to 5 of them), so the bound is P(≤ 2 of 8) ≈ 1 %.
+    assert reached.sum() >= 3, "a small study should reach its targets at its usual rate within 30 control steps"
 
 
 def test_same_config_same_metrics(small_run):
