@@ -13,12 +13,13 @@ MJX's steps of the 6- and 7-joint arms run orders of magnitude slower, the paper
 
 ``--host-devices N``: split a CPU host into N XLA devices; by default one fewer than the cores (at
 least one). Why not one per core: XLA runs each CPU device's program on its intra-op thread pool (one
-thread per core, or ``PJRT_NPROC``), and the batched LAPACK kernels that DQreg calls every step (eigh,
-solve) split their batch over that same pool and wait for it. With as many devices as pool threads,
-both threads can wait at once for work that no thread is left to run: a study on 2 devices on a 2-core
-CPU hung so, at 0 % CPU, both pool threads in ``ParallelBatchMap``'s wait inside
-``lapack_ssyevd_ffi`` (gdb). With fewer devices than threads, one thread is always free. Asking for
-more (``--host-devices 2`` on 2 cores) still works, at that risk (docs/performance.md).
+thread per core, or ``PJRT_NPROC``), and a batched LAPACK kernel splits its batch over that same pool
+and waits for it. With as many devices as pool threads, both threads can wait at once for work that no
+thread is left to run: a study on 2 devices on a 2-core CPU hung so, at 0 % CPU, both pool threads in
+``ParallelBatchMap``'s wait inside ``lapack_ssyevd_ffi`` (gdb). A study's programs now call no LAPACK
+kernel on an arm without constraints (``kmfdq.algebra.spd``); MJX's constraint solver still does for
+enforced joint limits or friction, so the default keeps one thread free. Asking for more
+(``--host-devices 2`` on 2 cores) works; on such arms no LAPACK kernel is left to wait in (docs/performance.md).
 
 XLA fixes the CPU device count when JAX starts, so ``apply`` runs before ``import jax`` (this
 module imports nothing of JAX). The trial axis of a sweep is split over every device, so N devices

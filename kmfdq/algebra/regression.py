@@ -25,9 +25,11 @@ closer in most problems, its median initial residual about half the other's). Th
 
 Solver. One ``lax.while_loop`` of at most ``max_iter`` iterations (:func:`_solve`) serves free and
 torque-bounded problems: optax's ``scale_by_lbfgs`` and zoom line search (the parts of
-``optax.lbfgs``), in preconditioned coordinates w = w_start + P·z with P = L⁻ᵀ, L·Lᵀ = H + δI the
-Cholesky factor of the tangent model's Hessian H = 2ΨᵀΨ (δ = 1e-5·tr H in float32, 1e-9·tr H in float64,
-so rank-deficient Ψ stays finite; no LAPACK call, ``kmfdq.algebra.spd``). In z the Hessian
+``optax.lbfgs``), in preconditioned coordinates w = w_start + P·z with P = (H + δI)^(-1/2), H = 2ΨᵀΨ
+the tangent model's Hessian (δ = 1e-5·tr H in float32, 1e-9·tr H in float64, so rank-deficient Ψ stays
+finite), by a Newton–Schulz iteration (``kmfdq.algebra.spd``: no LAPACK call). P is symmetric, a function
+of H: with more displacements than the 6 tangent dimensions, steps stay out of H's null space, where
+the weights change the torque but not the fit. In z the Hessian
 is ≈ I: the first L-BFGS step is a Newton step from the guess and the line search nearly always
 accepts the unit step. The loop evaluates dist² in a lean closed form (:func:`_objective_loop`,
 equal to ``dq.dist_sq(q_d, dq.lc(Q, w))`` to round-off). The value and gradient at the current point
@@ -240,18 +242,16 @@ def _select(pred, a, b):
 def _setup(q_d, Q, w_start):
     """The objective in preconditioned coordinates: (L(z), P) with w = w_start + P·z.
 
-    P = L⁻ᵀ with L·Lᵀ = H + δI, H = 2ΨᵀΨ the tangent model's Hessian and δ = _PRECOND_FLOOR·tr H, so
-    rank-deficient Ψ stays finite (Pᵀ(H + δI)P = I: any such P preconditions alike). In z the Hessian is ≈ I, so L-BFGS's first step is a Newton
-    step, its line search accepts unit steps, and ½|∇_z L|² estimates the decrease still available.
+    P = (H + δI)^(-1/2), H = 2ΨᵀΨ the tangent model's Hessian and δ = _PRECOND_FLOOR·tr H, so rank-deficient
+    Ψ stays finite. In z the Hessian is ≈ I, so L-BFGS's first step is a Newton step, its line search
+    accepts unit steps, and ½|∇_z L|² estimates the decrease still available. P must be symmetric (a
+    function of H): a triangular whitening L⁻ᵀ, as good a preconditioner for a full-rank H, moves the
+    weights along H's null space when k > 6 and cost the UR5e 9 points of success (78 % against 87 %).
     """
     dtype = Q.dtype
-    eps, tiny = jnp.finfo(dtype).eps, jnp.finfo(dtype).tiny
     f = _objective_loop(q_d, Q)
     psi = tangent(Q)
-    h = 2 * psi @ psi.T
-    k = h.shape[-1]
-    floor = _PRECOND_FLOOR[jnp.dtype(dtype).itemsize] * jnp.maximum(jnp.trace(h), tiny / eps)
-    P = spd.inv_cholesky_t(h + floor * jnp.eye(k, dtype=dtype))
+    P = spd.inv_sqrt(2 * psi @ psi.T, _PRECOND_FLOOR[jnp.dtype(dtype).itemsize])
 
     def L(z):
         return f(w_start + P @ z)

@@ -3,21 +3,23 @@
 The controllers solve a few tiny SPD systems every primitive (k × k normal equations, k ≤ ~20). On a
 CPU, ``jnp.linalg.solve``/``eigh`` lower to batched LAPACK kernels that split their batch over XLA's
 intra-op pool and wait for it; with as many XLA devices as pool threads, two devices can wait at once
-for work no thread is left to run (docs/performance.md, "CPU device count"). These routines unroll
-over the static size instead: elementwise work that XLA fuses, that never waits on the pool, and
-that ``jit``, ``vmap`` and ``grad`` see as ordinary ops.
+for work no thread is left to run (docs/performance.md, "CPU device count"). These routines instead
+unroll over the static size (Cholesky, substitutions) or iterate matrix products (inverse square root,
+extreme eigenvalues): work that XLA fuses, that never waits on the pool, and that ``jit``, ``vmap`` and
+``grad`` see as ordinary ops.
 
 One problem per call (``jax.vmap`` for batches); n is static and small (the graph grows as n²).
-Accuracy is Cholesky's, relative error ≲ cond·eps: the callers regularise their matrices first.
+Relative error ≲ cond·eps: the callers regularise their matrices first.
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
-__all__ = ["cholesky", "cho_solve", "inv_cholesky_t", "extreme_eigenvalues"]
+__all__ = ["cholesky", "cho_solve", "inv_sqrt", "extreme_eigenvalues"]
 
 
 def cholesky(a: Array) -> Array:
@@ -68,13 +70,6 @@ def cho_solve(a: Array, b: Array) -> Array:
     return _backward(L, _forward(L, b))
 
 
-def inv_cholesky_t(a: Array) -> Array:
-    """P = L⁻ᵀ for a = L·Lᵀ: the upper-triangular P with Pᵀ·a·P = I (a whitening of a)."""
-    L = cholesky(a)
-    n = a.shape[-1]
-    return _backward(L, jnp.eye(n, dtype=a.dtype))
-
-
 def extreme_eigenvalues(a: Array, iters: int = 64) -> tuple[Array, Array]:
     """(smallest, largest) eigenvalue of a (n, n) symmetric positive semi-definite, by power iteration
     on a and on (a + δI)⁻¹ (δ at round-off of a's trace), each ended by a Rayleigh quotient.
@@ -95,3 +90,31 @@ def extreme_eigenvalues(a: Array, iters: int = 64) -> tuple[Array, Array]:
     hi_vec = power(lambda x: a @ x)
     lo_vec = power(lambda x: _backward(L, _forward(L, x)))
     return lo_vec @ (a @ lo_vec), hi_vec @ (a @ hi_vec)
+
+
+def inv_sqrt(a: Array, floor: Array) -> Array:
+    """(a + δI)^(-1/2) for a (n, n) symmetric positive semi-definite, δ = floor·λmax(a): the symmetric
+    whitening, a function of a, so it maps a's range and null space each onto itself (a triangular
+    whitening L⁻ᵀ mixes them). λmax by a few power steps; then the coupled Newton–Schulz iteration on
+    (a + δI)/c, c = tr a + nδ (eigenvalues in (0, 1]), which squares each eigenvalue's error once near 1
+    and grows the smallest by ~2.25 before: a fixed count of matrix products, enough for eigenvalues
+    down to floor/n in the dtype's precision."""
+    n = a.shape[-1]
+    eye = jnp.eye(n, dtype=a.dtype)
+    tiny = jnp.finfo(a.dtype).tiny / jnp.finfo(a.dtype).eps
+    x = jnp.ones((n,), a.dtype) + jnp.arange(n, dtype=a.dtype) / n
+    for _ in range(8):  # within [λ₂, λ₁] at worst: a floor, not a decomposition
+        x = a @ x
+        x = x / jnp.maximum(jnp.linalg.norm(x), tiny)
+    delta = floor * jnp.maximum(x @ (a @ x), tiny)
+    c = jnp.trace(a) + n * delta
+    y0 = (a + delta * eye) / c
+    iters = int(np.ceil(np.log(n * n / floor) / np.log(2.25))) + 6  # growth to ~0.5, then quadratic steps
+
+    def body(_, yz):
+        y, z = yz
+        t = 1.5 * eye - 0.5 * (z @ y)
+        return y @ t, t @ z
+
+    _, z = jax.lax.fori_loop(0, iters, body, (y0, eye))
+    return 0.5 * (z + z.T) / jnp.sqrt(c)
