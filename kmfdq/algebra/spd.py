@@ -70,6 +70,11 @@ def cho_solve(a: Array, b: Array) -> Array:
     return _backward(L, _forward(L, b))
 
 
+def _power_start(n: int, dtype) -> Array:
+    """A power iteration's start: not orthogonal to a typical eigenvector (all ones would be, for some)."""
+    return jnp.ones((n,), dtype) + jnp.arange(n, dtype=dtype) / n
+
+
 def extreme_eigenvalues(a: Array, iters: int = 64) -> tuple[Array, Array]:
     """(smallest, largest) eigenvalue of a (n, n) symmetric positive semi-definite, by power iteration
     on a and on (a + δI)⁻¹ (δ at round-off of a's trace), each ended by a Rayleigh quotient.
@@ -77,7 +82,7 @@ def extreme_eigenvalues(a: Array, iters: int = 64) -> tuple[Array, Array]:
     A diagnostic, not a decomposition: each converges as (λ₂/λ₁)^(2·iters) for the gap it iterates on."""
     n = a.shape[-1]
     eps, tiny = jnp.finfo(a.dtype).eps, jnp.finfo(a.dtype).tiny
-    x0 = jnp.ones((n,), a.dtype) + jnp.arange(n, dtype=a.dtype) / n  # not orthogonal to a typical eigenvector
+    x0 = _power_start(n, a.dtype)
     shifted = a + (eps * jnp.trace(a) + tiny / eps) * jnp.eye(n, dtype=a.dtype)
     L = cholesky(shifted)
 
@@ -102,7 +107,7 @@ def inv_sqrt(a: Array, floor: Array) -> Array:
     n = a.shape[-1]
     eye = jnp.eye(n, dtype=a.dtype)
     tiny = jnp.finfo(a.dtype).tiny / jnp.finfo(a.dtype).eps
-    x = jnp.ones((n,), a.dtype) + jnp.arange(n, dtype=a.dtype) / n
+    x = _power_start(n, a.dtype)
     for _ in range(8):  # within [λ₂, λ₁] at worst: a floor, not a decomposition
         x = a @ x
         x = x / jnp.maximum(jnp.linalg.norm(x), tiny)
