@@ -116,9 +116,9 @@ def lapack_calls(cfg, controller) -> dict[str, list[str]]:
         sigma=jnp.full((b,), cfg.task.sigma, dtype), knobs=jnp.tile(jnp.asarray(knobs, dtype).reshape(1, -1), (b, 1)))
     spec_of = lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype)  # noqa: E731
     args = jax.tree.map(spec_of, (setup, jnp.zeros((b, cfg.arm.n), dtype), jax.random.split(jax.random.key(0), b)))
-    carry = jax.eval_shape(getattr(ro.start, "jitted", ro.start), *args)
-    block = jax.tree.map(prefetch._lanes(ro, b), (setup, jax.ShapeDtypeStruct((b, 8), dtype), carry))
     jitted = lambda f: getattr(f, "jitted", f)  # noqa: E731  (a named controller's programs are stored)
+    carry = jax.eval_shape(jitted(ro.start), *args)
+    block = jax.tree.map(prefetch._lanes(ro, b), (setup, jax.ShapeDtypeStruct((b, 8), dtype), carry))
     texts = {"run_chunk": jitted(ro.run_chunk).lower(*block).as_text(),
              "start": jitted(ro.start).lower(*args).as_text(),
              "summary": jitted(ro.summary).lower(block[0], block[2].cstate).as_text()}

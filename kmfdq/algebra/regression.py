@@ -26,8 +26,8 @@ closer in most problems, its median initial residual about half the other's). Th
 Solver. One ``lax.while_loop`` of at most ``max_iter`` iterations (:func:`_solve`) serves free and
 torque-bounded problems: optax's ``scale_by_lbfgs`` and zoom line search (the parts of
 ``optax.lbfgs``), in preconditioned coordinates w = w_start + P·z with P = (H + δI)^(-1/2), H = 2ΨᵀΨ
-the tangent model's Hessian (δ = 1e-5·tr H in float32, 1e-9·tr H in float64, so rank-deficient Ψ stays
-finite), by a Newton–Schulz iteration (``kmfdq.algebra.spd``: no LAPACK call). P is symmetric, a function
+the tangent model's Hessian (δ = 1e-5·λmax(H) in float32, 1e-9·λmax(H) in float64, so rank-deficient Ψ
+stays finite), by a Newton–Schulz iteration (``kmfdq.algebra.spd``: no LAPACK call). P is symmetric, a function
 of H: with more displacements than the 6 tangent dimensions, steps stay out of H's null space, where
 the weights change the torque but not the fit. In z the Hessian
 is ≈ I: the first L-BFGS step is a Newton step from the guess and the line search nearly always
@@ -242,7 +242,7 @@ def _select(pred, a, b):
 def _setup(q_d, Q, w_start):
     """The objective in preconditioned coordinates: (L(z), P) with w = w_start + P·z.
 
-    P = (H + δI)^(-1/2), H = 2ΨᵀΨ the tangent model's Hessian and δ = _PRECOND_FLOOR·tr H, so rank-deficient
+    P = (H + δI)^(-1/2), H = 2ΨᵀΨ the tangent model's Hessian and δ = _PRECOND_FLOOR·λmax(H), so rank-deficient
     Ψ stays finite. In z the Hessian is ≈ I, so L-BFGS's first step is a Newton step, its line search
     accepts unit steps, and ½|∇_z L|² estimates the decrease still available. P must be symmetric (a
     function of H): a triangular whitening L⁻ᵀ, as good a preconditioner for a full-rank H, moves the
