@@ -16,7 +16,8 @@ thread, from an index of the program each name and key ran last, so that it over
 work (drawing trials, FK, the start) instead of following it. Where nothing is stored yet, a wrapper's
 ``ahead(*specs)`` exports the program for inputs of those shapes and leaves XLA's compile of it to the
 same thread. Inputs are matched by placement (``_place``), not by sharding object, so that a program
-made from shapes serves arrays whose shardings are equivalent.
+made from shapes serves arrays whose shardings are equivalent. A program compiled once serves every later
+wrapper of its file in the process (a rollout made afresh), compiled for inputs of the sharding it met first.
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ __all__ = ["stored", "prefetch", "directory", "source_key"]
 _SOURCE: str | None = None
 _AHEAD: dict[Path, concurrent.futures.Future] = {}  # program file → its load started by prefetch()
 _LOADED: set[Path] = set()  # program files this process loaded or wrote (not prefetched again)
+_COMPILED: dict[Path, tuple] = {}  # program file → (compiled program, output tree, key impls) in this process
 _LOCK = threading.RLock()
 _POOL: concurrent.futures.ThreadPoolExecutor | None = None
 
@@ -139,11 +141,14 @@ def stored(fn: Callable, name: str, key: str, donate: Callable[[tuple], list[boo
         sig = _sig(tree, leaves)
         if sig not in programs:
             programs[sig] = _load_or_export(fn, name, key, args, leaves, tree, store, donate)
-        run, out_tree, keys_out = programs[sig]
-        if isinstance(run, tuple):  # compiling in the background (``ahead``): wait for it
-            run = _wait(*run)
-            programs[sig] = run, out_tree, keys_out
+        path, run, out_tree, keys_out = programs[sig]
         raw = [jax.random.key_data(x) if _is_key(x) else x for x in leaves]
+        if not isinstance(run, jax.stages.Compiled):
+            if isinstance(run, tuple):  # compiling in the background (``ahead``): wait for it
+                run = _wait(*run)
+            if not isinstance(run, jax.stages.Compiled):  # compiled here, for these inputs
+                run = run.lower(*map(_raw, raw)).compile()
+            programs[sig] = _COMPILED[path] = path, run, out_tree, keys_out
         flat = run(*raw)
         flat = [jax.random.wrap_key_data(x, impl=impl) if impl else x for x, impl in zip(flat, keys_out)]
         return jax.tree.unflatten(out_tree, flat)
@@ -159,12 +164,14 @@ def stored(fn: Callable, name: str, key: str, donate: Callable[[tuple], list[boo
         sig = _sig(tree, leaves)
         if sig in programs:
             return
-        run, out_tree, keys_out = _load_or_export(fn, name, key, specs, leaves, tree, store, donate)
+        path, run, out_tree, keys_out = _load_or_export(fn, name, key, specs, leaves, tree, store, donate)
         if not isinstance(run, jax.stages.Compiled):  # (a prefetched load is compiled already)
             jitted, raw = run, [_raw(x) for x in leaves]
             compile_ = lambda: jitted.lower(*raw).compile()
             run = (_pool().submit(compile_), jitted) if background else compile_()
-        programs[sig] = run, out_tree, keys_out
+        programs[sig] = path, run, out_tree, keys_out
+        if isinstance(run, jax.stages.Compiled):
+            _COMPILED[path] = programs[sig]
 
     # as jit's: how many programs (input structures, shapes and shardings) it holds
     call._cache_size = lambda: len(programs) if programs else fn._cache_size()
@@ -276,9 +283,15 @@ def _load_or_export(fn, name, key, args, leaves, tree, store: Path, donate):
     tree_text = re.sub(r" at 0x[0-9a-f]+", "", repr(tree))  # MJX's contact node prints object addresses
     ident = hashlib.sha256(f"{key}|{source_key()}|{tree_text}|{_signature(leaves)}".encode()).hexdigest()[:24]
     path = store / f"{name}-{ident}.bin"
+    # A program this process compiled already, for a wrapper made afresh (a rollout's cache evicted or
+    # cleared): compiling it again from its file, for inputs of an equivalent but other sharding, would be
+    # another module to XLA's persistent cache, so a full compile.
+    if path in _COMPILED:
+        return _COMPILED[path]
     ahead = _taken(path)
     if ahead is not None:
-        return ahead
+        _COMPILED[path] = path, *ahead
+        return _COMPILED[path]
     if path.is_file():
         try:
             blob = pickle.loads(path.read_bytes())
@@ -306,7 +319,7 @@ def _load_or_export(fn, name, key, args, leaves, tree, store: Path, donate):
         os.replace(tmp, path)
     donated = tuple(i for i, d in enumerate(donate(args) if donate else []) if d)
     _write_index(_index(store, name, key), {"file": path.name, "specs": _specs(leaves), "donated": donated})
-    return jax.jit(exported.call, donate_argnums=donated), out_tree, keys_out
+    return path, jax.jit(exported.call, donate_argnums=donated), out_tree, keys_out
 
 
 def _write_index(index: Path, info: dict) -> None:
