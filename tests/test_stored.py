@@ -5,6 +5,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import jax
+import jax.monitoring
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -23,6 +24,12 @@ def store(tmp_path, monkeypatch):
     return tmp_path
 
 
+def as_another_process():
+    """Forgets what this process loaded and compiled of stored programs, as a fresh process starts."""
+    stored._LOADED.clear()
+    stored._COMPILED.clear()
+
+
 def step_counting(traces: list):
     def step(p: Pair, scale):
         traces.append(1)  # runs only while JAX traces
@@ -39,7 +46,8 @@ def test_a_stored_program_is_exported_once_and_then_loaded_with_the_same_results
     first = stored.stored(step_counting(traces), "step", "k", donate)
     got = first(pair(), 2.0)
     assert len(traces) == 1 and len(list(store.glob("step-*.bin"))) == 1
-    again = stored.stored(step_counting(traces), "step", "k")  # as another process would: a fresh wrapper
+    as_another_process()
+    again = stored.stored(step_counting(traces), "step", "k")  # a fresh wrapper
     got2 = again(pair(), 2.0)
     assert len(traces) == 1  # loaded, not traced
     for out in (got, got2):
@@ -61,6 +69,7 @@ def test_a_damaged_file_is_exported_afresh(store):
     stored.stored(step_counting(traces), "step", "k")(x, 1.0)
     (path,) = store.glob("step-*.bin")
     path.write_bytes(b"not a program")
+    as_another_process()
     out = stored.stored(step_counting(traces), "step", "k")(x, 1.0)
     assert len(traces) == 2 and np.all(np.isfinite(out[0].x))
 
@@ -96,7 +105,7 @@ def test_an_entry_point_keeps_the_compilation_cache_its_process_already_uses(mon
 def _prefetched(name: str, key: str):
     """Starts ``prefetch`` as a fresh process would (nothing loaded yet) and waits for its load (the
     futures it left for the store's programs)."""
-    stored._LOADED.clear()
+    as_another_process()
     before = set(stored._AHEAD)
     stored.prefetch(name, key)
     new = [f for p, f in list(stored._AHEAD.items()) if p not in before]
@@ -208,3 +217,22 @@ def test_the_source_key_covers_every_subpackage(tmp_path):
     assert edited != before
     (copy / "harness" / "new_module.py").write_text("X = 1\n")
     assert stored.source_hash(copy) not in (before, edited)
+
+
+def test_a_fresh_wrapper_in_the_same_process_takes_the_program_compiled_there(store):
+    """A rollout made afresh (its cache evicted) wraps the same files again: it neither reads nor compiles them
+    (a compile for inputs of an equivalent but other sharding would miss XLA's persistent cache)."""
+    traces = []
+    pair = lambda: Pair(jax.random.key(1), jnp.arange(6.0).reshape(3, 2))
+    want = stored.stored(step_counting(traces), "step", "k")(pair(), 2.0)
+    for path in store.glob("step-*.bin"):
+        path.unlink()  # not read again
+    compiles = []
+    listen = lambda event, secs, **kw: compiles.append(event)  # noqa: E731
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        got = stored.stored(step_counting(traces), "step", "k")(pair(), 2.0)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    assert len(traces) == 1 and "/jax/core/compile/backend_compile_duration" not in compiles
+    np.testing.assert_array_equal(got[0].x, want[0].x)
