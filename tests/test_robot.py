@@ -131,7 +131,8 @@ def test_mjx_matches_native_primitive(name, execute, record_metric):
     a = ARMS.get(name) or LIMITED[name]
     _, model = mjx_arm.build(a)
     q0, tau = _one_primitive(a, seed=len(name))
-    data = execute(model, jnp.asarray(q0, model.body_pos.dtype), jnp.asarray(tau, model.body_pos.dtype), a.timestep)
+    args = (model, jnp.asarray(q0, model.body_pos.dtype), jnp.asarray(tau, model.body_pos.dtype), a.timestep)
+    data = execute(*args)
     m, d = native_rollout(a, q0, tau, PRIM)
     moved = np.abs(d.qpos - q0).max()
     assert moved > 0.05, moved  # the primitive did move the arm
@@ -149,6 +150,9 @@ def test_mjx_matches_native_primitive(name, execute, record_metric):
         assert np.all(d.qpos >= lo - 0.05) and np.all(d.qpos <= hi + 0.05), (d.qpos, lo, hi)
         free = native_rollout(dataclasses.replace(a, joint_limits=False, friction=0.0), q0, tau, PRIM)[1]
         assert np.any((free.qpos < lo - 0.05) | (free.qpos > hi + 0.05))  # without limits it would leave them
+        # MJX's CG solver (mjx_arm.build): no LAPACK kernel in the step, where Newton's potrf/trsm would wait
+        # on XLA's intra-op pool (the two-device deadlock, kmfdq/_runtime/xla_flags.py)
+        assert "lapack_" not in execute.lower(*args).as_text()
 
 
 def test_friction_holds_a_torque_below_it():

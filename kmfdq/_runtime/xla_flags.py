@@ -17,9 +17,9 @@ thread per core, or ``PJRT_NPROC``), and a batched LAPACK kernel splits its batc
 and waits for it. With as many devices as pool threads, both threads can wait at once for work that no
 thread is left to run: a study on 2 devices on a 2-core CPU hung so, at 0 % CPU, both pool threads in
 ``ParallelBatchMap``'s wait inside ``lapack_ssyevd_ffi`` (gdb). A study's programs now call no LAPACK
-kernel on an arm without constraints (``kmfdq.algebra.spd``); MJX's constraint solver still does for
-enforced joint limits or friction, so the default keeps one thread free. Asking for more
-(``--host-devices 2`` on 2 cores) works; on such arms no LAPACK kernel is left to wait in (docs/performance.md).
+kernel on any arm (``kmfdq.algebra.spd``; MuJoCo's CG solver for limits and friction, ``mjx_arm.build``),
+so ``--host-devices 2`` on 2 cores is safe and faster; the default stays one fewer than the cores
+until the documented one-device figures are re-measured on two (docs/performance.md).
 
 XLA fixes the CPU device count when JAX starts, so ``apply`` runs before ``import jax`` (this
 module imports nothing of JAX). The trial axis of a sweep is split over every device, so N devices

@@ -68,7 +68,7 @@ def mjcf(arm: Arm = Arm()) -> str:
     lines = [
         f'<mujoco model="kmfdq_arm{n}">',
         '  <compiler angle="radian" autolimits="false" inertiafromgeom="false"/>',
-        f'  <option timestep="{arm.timestep!r}" integrator="Euler" gravity="{gravity}">',
+        f'  <option timestep="{arm.timestep!r}" integrator="Euler" solver="CG" gravity="{gravity}">',
         f"    <flag {flags}/>",
         "  </option>",
         '  <default><geom contype="0" conaffinity="0"/></default>',
@@ -129,6 +129,10 @@ def build(arm: Arm = Arm(), dtype=None) -> tuple[mujoco.MjModel, mjx.Model]:
     # MJX's joint-space inertia in MuJoCo's sparse (CSR) layout: a 6- or 7-joint arm's steps 1.2x faster on the
     # CPU than with its dense default below 60 joints (docs/performance.md); native MuJoCo's physics is the same.
     mj_model.opt.jacobian = mujoco.mjtJacobian.mjJAC_SPARSE
+    # Enforced limits and joint friction go through the constraint solver: MJX's Newton factors its Hessian
+    # with LAPACK (potrf, trsm), whose batched kernels wait on XLA's intra-op pool (the two-device deadlock,
+    # kmfdq/_runtime/xla_flags.py); CG solves with the sparse M alone. mjcf() writes the same solver.
+    mj_model.opt.solver = mujoco.mjtSolver.mjSOL_CG
     dtype = jax.dtypes.canonicalize_dtype(jnp.float64 if dtype is None else dtype)
     # on this process's first device: MJX's default is the group's first, another process's under jax.distributed
     mjx_model = _cast_floats(mjx.put_model(mj_model, device=jax.local_devices()[0]), dtype)
