@@ -43,7 +43,7 @@ __all__ = ["stored", "prefetch", "directory", "source_key"]
 _SOURCE: str | None = None
 _AHEAD: dict[Path, concurrent.futures.Future] = {}  # program file → its load started by prefetch()
 _LOADED: set[Path] = set()  # program files this process loaded or wrote (not prefetched again)
-_COMPILED: dict[Path, tuple] = {}  # program file → (compiled program, output tree, key impls) in this process
+_COMPILED: dict[Path, tuple] = {}  # program file → (file, compiled program, output tree, key impls), this process
 _LOCK = threading.RLock()
 _POOL: concurrent.futures.ThreadPoolExecutor | None = None
 
