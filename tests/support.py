@@ -1,6 +1,9 @@
 """What the test modules share."""
 
+import contextlib
+
 import jax
+import jax.monitoring
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -125,3 +128,27 @@ def lapack_calls(cfg, controller) -> dict[str, list[str]]:
     found = {k: sorted({w.split("(")[0] for w in t.replace('"', " ").split() if "lapack_" in w})
              for k, t in texts.items()}
     return {k: v for k, v in found.items() if v}
+
+
+@contextlib.contextmanager
+def compiles():
+    """The names of the programs XLA compiles (or reads from the persistent cache) inside the block, as a list."""
+    names = []
+
+    def listen(event, secs, **kw):
+        if event == "/jax/core/compile/backend_compile_duration":
+            names.append(kw.get("fun_name"))
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        yield names
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+
+
+def as_another_process():
+    """Forgets what this process loaded and compiled of stored programs, as a fresh process starts."""
+    from kmfdq._runtime import stored
+
+    stored._LOADED.clear()
+    stored._COMPILED.clear()

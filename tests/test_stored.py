@@ -5,12 +5,13 @@ from pathlib import Path
 from typing import NamedTuple
 
 import jax
-import jax.monitoring
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from kmfdq._runtime import stored
+
+from support import as_another_process, compiles
 
 
 class Pair(NamedTuple):
@@ -22,12 +23,6 @@ class Pair(NamedTuple):
 def store(tmp_path, monkeypatch):
     monkeypatch.setattr(stored, "directory", lambda: tmp_path)
     return tmp_path
-
-
-def as_another_process():
-    """Forgets what this process loaded and compiled of stored programs, as a fresh process starts."""
-    stored._LOADED.clear()
-    stored._COMPILED.clear()
 
 
 def step_counting(traces: list):
@@ -227,12 +222,7 @@ def test_a_fresh_wrapper_in_the_same_process_takes_the_program_compiled_there(st
     want = stored.stored(step_counting(traces), "step", "k")(pair(), 2.0)
     for path in store.glob("step-*.bin"):
         path.unlink()  # not read again
-    compiles = []
-    listen = lambda event, secs, **kw: compiles.append(event)  # noqa: E731
-    jax.monitoring.register_event_duration_secs_listener(listen)
-    try:
+    with compiles() as compiled:
         got = stored.stored(step_counting(traces), "step", "k")(pair(), 2.0)
-    finally:
-        jax.monitoring.unregister_event_duration_listener(listen)
-    assert len(traces) == 1 and "/jax/core/compile/backend_compile_duration" not in compiles
+    assert len(traces) == 1 and not compiled
     np.testing.assert_array_equal(got[0].x, want[0].x)

@@ -5,7 +5,6 @@ import sys
 from pathlib import Path
 
 import jax
-import jax.monitoring
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -17,7 +16,7 @@ from kmfdq.harness import results, sweep, trials
 from kmfdq.studies import study
 from kmfdq.controllers.kmf_dq import Controller, Decision, kmfdq
 from support import robustness  # the CLI under test
-from support import SMALL, TRAJECTORY
+from support import SMALL, TRAJECTORY, as_another_process, compiles
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -136,17 +135,8 @@ def test_a_study_of_any_size_calls_programs_of_one_shape():
     cfgs = [config.from_dict(config.SweepConfig, {**TINY, "trials": {**TINY["trials"], "n": n}}) for n in (8, 20)]
     sweep.run(cfgs[0])  # (compiled here if no other test of this process ran them)
     rollout.make_rollout.cache_clear()  # the programs' own count of the shapes they were called with
-    compiled = []
-
-    def listen(event, secs, **kw):
-        if event == "/jax/core/compile/backend_compile_duration":  # a compile, or a persistent-cache read
-            compiled.append(kw.get("fun_name"))
-
-    jax.monitoring.register_event_duration_secs_listener(listen)
-    try:
+    with compiles() as compiled:
         a, b = (sweep.run(c) for c in cfgs)
-    finally:
-        jax.monitoring.unregister_event_duration_listener(listen)
     # made afresh, the rollout's stored programs are the ones this process compiled: no compile, no cache read
     assert "jit(call)" not in compiled, compiled
     ro = sweep.programs(cfgs[0], family.family(registry.get("kmfdq"), cfgs[0]), registry.get("kmfdq"))
@@ -241,8 +231,7 @@ def test_a_study_in_a_fresh_process_takes_its_programs_from_the_background_prefe
     rollout.make_rollout.cache_clear()  # as in a fresh process: no program loaded yet
     sweep.run(cfg)  # now the index names the programs of this study's shapes (other tests share its programs)
     rollout.make_rollout.cache_clear()
-    stored._LOADED.clear()
-    stored._COMPILED.clear()
+    as_another_process()
     before = set(stored._AHEAD)
     assert {"run_chunk", "take", "put", "start", "summary"} <= prefetch.start(cfg, registry.get("kmfdq"))
     ahead = {p.name.split("-")[0]: p for p in set(stored._AHEAD) - before}
